@@ -1,0 +1,1 @@
+"""Device drivers: bytes <-> typed messages, nothing else."""

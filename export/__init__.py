@@ -1,0 +1,1 @@
+"""Offline tooling (training, ONNX export). Never imported on the robot path."""

@@ -1,0 +1,128 @@
+"""ROS map_server maps on disk: a YAML file naming a PNG/PGM, with ``resolution``, ``origin``, ``negate`` and the
+thresholds. We read them as map_server's trinary mode does and write map_saver's convention: 0 occupied,
+254 free, 205 unknown. The dev maps also carry ``start: [x, y, theta]`` in the YAML.
+
+Arrays are stored as images are: row 0 is the top of the picture (the largest y).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+
+OCCUPIED = 0
+UNKNOWN = 205
+FREE = 254
+
+
+class MapFileError(ValueError):
+    """A map YAML or image that cannot be used; one line, names the file."""
+
+
+@dataclass(frozen=True)
+class MapFile:
+    tri: np.ndarray                   # uint8 (H, W): OCCUPIED / UNKNOWN / FREE, row 0 at the top
+    resolution_m: float
+    origin: tuple[float, float, float]   # pose of the bottom-left pixel's corner: x_m, y_m, yaw_rad
+    start: tuple[float, float, float] | None   # x_m, y_m, theta_rad in the map frame, if the YAML has one
+    yaml_path: Path | None = None
+    image_path: Path | None = None
+
+    @property
+    def height(self) -> int:
+        return int(self.tri.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.tri.shape[1])
+
+    def cell_of(self, x_m: float, y_m: float) -> tuple[int, int]:
+        """(row, col) of a map-frame point (origin yaw is assumed 0, as in every map we use)."""
+        col = int(math.floor((x_m - self.origin[0]) / self.resolution_m))
+        row = self.height - 1 - int(math.floor((y_m - self.origin[1]) / self.resolution_m))
+        return row, col
+
+    def xy_of(self, row: int, col: int) -> tuple[float, float]:
+        """Map-frame centre of a cell."""
+        x = self.origin[0] + (col + 0.5) * self.resolution_m
+        y = self.origin[1] + (self.height - row - 0.5) * self.resolution_m
+        return x, y
+
+
+def _field(meta: dict, key: str, path: Path, kind=float):
+    if key not in meta:
+        raise MapFileError(f"{path}: missing '{key}'")
+    try:
+        return kind(meta[key])
+    except (TypeError, ValueError):
+        raise MapFileError(f"{path}: '{key}' is not a {kind.__name__}") from None
+
+
+def load_map(yaml_path: str | Path) -> MapFile:
+    path = Path(yaml_path)
+    try:
+        meta = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise MapFileError(f"{path}: no such map file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MapFileError(f"{path}: cannot read ({exc})") from None
+    except yaml.YAMLError:
+        raise MapFileError(f"{path}: not valid YAML") from None
+    if not isinstance(meta, dict):
+        raise MapFileError(f"{path}: not a map_server YAML (expected a mapping)")
+    image = path.parent / str(_field(meta, "image", path, str))
+    resolution = _field(meta, "resolution", path)
+    if not resolution > 0:
+        raise MapFileError(f"{path}: resolution must be > 0")
+    origin = meta.get("origin", [0.0, 0.0, 0.0])
+    if not (isinstance(origin, (list, tuple)) and len(origin) == 3):
+        raise MapFileError(f"{path}: origin must be [x, y, yaw]")
+    negate = int(meta.get("negate", 0))
+    occ_t = float(meta.get("occupied_thresh", 0.65))
+    free_t = float(meta.get("free_thresh", 0.196))
+    start = meta.get("start")
+    if start is not None and not (isinstance(start, (list, tuple)) and len(start) == 3):
+        raise MapFileError(f"{path}: start must be [x, y, theta]")
+    pixels = cv2.imread(str(image), cv2.IMREAD_GRAYSCALE)
+    if pixels is None:
+        raise MapFileError(f"{image}: missing or not an image")
+    tri = tri_from_pixels(pixels, negate, occ_t, free_t)
+    return MapFile(tri=tri, resolution_m=resolution, origin=tuple(float(v) for v in origin),
+                   start=None if start is None else tuple(float(v) for v in start),
+                   yaml_path=path, image_path=image)
+
+
+def tri_from_pixels(pixels: np.ndarray, negate: int = 0, occupied_thresh: float = 0.65,
+                    free_thresh: float = 0.196) -> np.ndarray:
+    """map_server's trinary interpretation of an 8-bit image."""
+    p = pixels.astype(np.float32) / 255.0
+    occ = p if negate else 1.0 - p
+    tri = np.full(pixels.shape, UNKNOWN, dtype=np.uint8)
+    tri[occ > occupied_thresh] = OCCUPIED
+    tri[occ < free_thresh] = FREE
+    return tri
+
+
+def save_map(yaml_path: str | Path, tri: np.ndarray, resolution_m: float,
+             origin: tuple[float, float, float] = (0.0, 0.0, 0.0), image_name: str | None = None,
+             extra: dict | None = None) -> Path:
+    """Write ``tri`` (0/205/254, row 0 at the top) as PNG + map_server YAML. Returns the YAML path."""
+    path = Path(yaml_path)
+    tri = np.asarray(tri, dtype=np.uint8)
+    bad = ~np.isin(tri, (OCCUPIED, UNKNOWN, FREE))
+    if bad.any():
+        raise ValueError(f"tri-state map holds {int(bad.sum())} cells that are not 0/205/254")
+    image = image_name or (path.stem + ".png")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path.parent / image), tri):
+        raise OSError(f"{path.parent / image}: could not write image")
+    meta = {"image": image, "resolution": float(resolution_m), "origin": [float(v) for v in origin],
+            "negate": 0, "occupied_thresh": 0.65, "free_thresh": 0.196, "mode": "trinary"}
+    if extra:
+        meta.update(extra)
+    path.write_text(yaml.safe_dump(meta, default_flow_style=None, sort_keys=False))
+    return path
