@@ -1,0 +1,180 @@
+"""A 2-D raycaster into a ground-truth occupancy grid, and the range-measurement model every simulated sensor shares.
+
+Grid convention (as ``runtime.mapping.snapshot``): ``blocked[iy, ix]``, ``iy`` grows with y; cell (iy, ix) covers
+x in [origin_x + ix*res, origin_x + (ix+1)*res), the same for y. A ray's distance is the exact Euclidean distance
+from its origin to the boundary of the first blocked cell it enters (Amanatides-Woo grid traversal, numba).
+Outside the grid is open space: a ray that leaves the grid has no hit. A ray that starts inside a blocked cell has
+distance 0.
+
+``RangeModel`` turns true distances into what a sensor reports: Gaussian range noise, the effective range window
+(a measurement outside [min, max] is "no return", as the simulated VLP-16 reports distance 0) and random dropouts,
+all from a caller-owned seeded ``numpy.random.Generator`` so a run is reproducible.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from runtime.config import positive
+
+NO_HIT = math.inf          # raw distance of a ray that meets nothing within its max range
+
+# Measurement status codes (``RangeReading.status``).
+HIT = 0                    # a return within the effective range
+NO_RETURN_FAR = 1          # nothing within max range (or the noisy reading fell beyond it)
+NO_RETURN_NEAR = 2         # the reading fell below min range: the sensor reports nothing
+DROPOUT = 3                # a random dropout: the sensor reports nothing
+
+
+@numba.njit(cache=True, nogil=True, fastmath=False)
+def _cast_kernel(blocked, res, ox, oy, xs, ys, thetas, max_range, out):  # pragma: no cover - compiled
+    h, w = blocked.shape
+    max_t = max_range / res
+    for k in range(thetas.shape[0]):
+        px = (xs[k] - ox) / res
+        py = (ys[k] - oy) / res
+        dx = math.cos(thetas[k])
+        dy = math.sin(thetas[k])
+        ix = int(math.floor(px))
+        iy = int(math.floor(py))
+        out[k] = math.inf
+        if not (0 <= ix < w and 0 <= iy < h):
+            continue        # origins outside the grid see nothing (the world is open beyond it)
+        if blocked[iy, ix]:
+            out[k] = 0.0
+            continue
+        if dx > 0.0:
+            step_x, t_max_x, t_dx = 1, (ix + 1 - px) / dx, 1.0 / dx
+        elif dx < 0.0:
+            step_x, t_max_x, t_dx = -1, (px - ix) / -dx, -1.0 / dx
+        else:
+            step_x, t_max_x, t_dx = 0, math.inf, math.inf
+        if dy > 0.0:
+            step_y, t_max_y, t_dy = 1, (iy + 1 - py) / dy, 1.0 / dy
+        elif dy < 0.0:
+            step_y, t_max_y, t_dy = -1, (py - iy) / -dy, -1.0 / dy
+        else:
+            step_y, t_max_y, t_dy = 0, math.inf, math.inf
+        while True:
+            if t_max_x < t_max_y:
+                t = t_max_x
+                ix += step_x
+                t_max_x += t_dx
+            else:
+                t = t_max_y
+                iy += step_y
+                t_max_y += t_dy
+            if t > max_t or not (0 <= ix < w and 0 <= iy < h):
+                break
+            if blocked[iy, ix]:
+                out[k] = t * res
+                break
+
+
+@dataclass(frozen=True)
+class GridFrame:
+    """Where a ``blocked[iy, ix]`` grid sits in its frame."""
+    resolution_m: float
+    origin_x_m: float = 0.0
+    origin_y_m: float = 0.0
+
+
+class Raycaster:
+    """Casts rays into a fixed boolean obstacle grid (``blocked[iy, ix]``, iy grows with y)."""
+
+    def __init__(self, blocked: np.ndarray, frame: GridFrame) -> None:
+        blocked = np.asarray(blocked)
+        if blocked.ndim != 2:
+            raise ValueError(f"blocked grid must be 2-D, got shape {blocked.shape}")
+        positive("resolution_m", frame.resolution_m)
+        self._blocked = np.ascontiguousarray(blocked.astype(np.bool_))
+        self._blocked.setflags(write=False)
+        self.frame = frame
+
+    @property
+    def blocked(self) -> np.ndarray:
+        return self._blocked
+
+    def distances(self, x_m, y_m, angles_rad, max_range_m: float) -> np.ndarray:
+        """Exact distance (m) along each ray to the first blocked cell, ``NO_HIT`` (inf) where there is none
+        within ``max_range_m``. ``x_m``/``y_m`` are scalars or arrays broadcast against ``angles_rad`` (map-frame
+        headings, CCW from +x), so every ray may start somewhere else (a moving sensor)."""
+        angles = np.asarray(angles_rad, dtype=np.float64)
+        theta = np.ascontiguousarray(angles.ravel())
+        xs = np.ascontiguousarray(np.broadcast_to(np.asarray(x_m, dtype=np.float64), angles.shape).ravel())
+        ys = np.ascontiguousarray(np.broadcast_to(np.asarray(y_m, dtype=np.float64), angles.shape).ravel())
+        out = np.empty(theta.shape, dtype=np.float64)
+        f = self.frame
+        _cast_kernel(self._blocked, float(f.resolution_m), float(f.origin_x_m), float(f.origin_y_m),
+                     xs, ys, theta, float(max_range_m), out)
+        return out.reshape(angles.shape)
+
+
+@dataclass(frozen=True)
+class RangeModel:
+    """What a range sensor makes of a true distance. Defaults are the paper's simulated LiDAR (min 0.3 m, max
+    effective range 4 m, Gaussian noise) with the VLP-16 datasheet's ±3 cm typical accuracy read as 2σ."""
+    min_range_m: float = 0.3
+    max_range_m: float = 4.0
+    noise_std_m: float = 0.015
+    dropout_prob: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.min_range_m < self.max_range_m:
+            raise ValueError(f"need 0 <= min_range_m < max_range_m (got {self.min_range_m}, {self.max_range_m})")
+        if not self.noise_std_m >= 0.0:
+            raise ValueError(f"noise_std_m must be >= 0 (got {self.noise_std_m})")
+        if not 0.0 <= self.dropout_prob <= 1.0:
+            raise ValueError(f"dropout_prob must be in [0, 1] (got {self.dropout_prob})")
+
+    def measure(self, true_m: np.ndarray, rng: np.random.Generator) -> "RangeReading":
+        """Noisy readings of true distances (inf = no hit). The noise and dropout draws are made for every ray,
+        hit or not, in array order, so a seed reproduces a scan whatever the scene."""
+        true_m = np.asarray(true_m, dtype=np.float64)
+        noise = rng.standard_normal(true_m.shape) * self.noise_std_m if self.noise_std_m > 0 else 0.0
+        dropped = rng.random(true_m.shape) < self.dropout_prob if self.dropout_prob > 0 else None
+        with np.errstate(invalid="ignore"):
+            reading = true_m + noise
+        status = np.full(true_m.shape, HIT, dtype=np.uint8)
+        status[~(reading <= self.max_range_m)] = NO_RETURN_FAR      # also catches inf (no hit)
+        status[reading < self.min_range_m] = NO_RETURN_NEAR
+        if dropped is not None:
+            status[dropped] = DROPOUT
+        ranges = np.where(status == HIT, reading, np.nan)
+        return RangeReading(ranges_m=ranges, status=status)
+
+
+@dataclass(frozen=True)
+class RangeReading:
+    """Per-ray result: ``ranges_m`` (NaN unless ``status == HIT``) and the status code."""
+    ranges_m: np.ndarray
+    status: np.ndarray
+
+    @property
+    def hit(self) -> np.ndarray:
+        return self.status == HIT
+
+    @property
+    def no_return(self) -> np.ndarray:
+        """Every ray the sensor reports nothing for (beyond range, too close, dropped)."""
+        return self.status != HIT
+
+
+def beam_angles(n_beams: int, first_rad: float = -math.pi) -> np.ndarray:
+    """``n_beams`` evenly spaced angles over a full turn, starting at ``first_rad`` (sensor frame, CCW)."""
+    if n_beams < 1:
+        raise ValueError(f"n_beams must be >= 1 (got {n_beams})")
+    return first_rad + (2.0 * math.pi / n_beams) * np.arange(n_beams)
+
+
+def scan_from_pose(caster: Raycaster, x_m: float, y_m: float, yaw_rad: float, n_beams: int, model: RangeModel,
+                   rng: np.random.Generator) -> tuple[np.ndarray, RangeReading]:
+    """A planar scan from a sensor pose: (sensor-frame angles, readings). Rays are cast slightly past the max
+    range so noise can push a reading either side of it."""
+    angles = beam_angles(n_beams)
+    reach = model.max_range_m + 6.0 * model.noise_std_m
+    true_m = caster.distances(x_m, y_m, angles + yaw_rad, reach)
+    return angles, model.measure(true_m, rng)
