@@ -1,0 +1,125 @@
+"""Settings of the map stage (TOML table ``[mapping]``), with documented defaults.
+
+Probabilities are the inverse sensor model of the log-odds grid (Moravec/Elfes, as in paper §3.1). The defaults
+are OctoMap's (hit 0.7, miss 0.4, clamp 0.12..0.97): one hit makes a cell occupied, one miss makes it free, a cell
+seen as both is unknown until more evidence arrives, and saturation (4 hits / 5 misses) keeps the grid responsive
+to change. Ranges are the paper's LiDAR model: min 0.3 m, effective 4 m.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+from ..config import positive
+
+
+def logit(p: float) -> float:
+    return math.log(p / (1.0 - p))
+
+
+@dataclass(frozen=True)
+class ProjectionConfig:
+    """3-D -> 2-D: which returns of a revolution (points in ``base_link``, z = 0 on the floor) make the scan."""
+    z_min_m: float = 0.10          # above the floor: floor returns (and floor noise) are dropped
+    z_max_m: float = 1.00          # below this: the robot (~0.5 m with the lidar) fits under anything higher
+    bin_width_deg: float = 0.5     # azimuth bin; 0.5 deg = 3.5 cm between beams at 4 m, finer than a 5 cm cell
+    min_range_m: float = 0.30      # horizontal range; closer returns are unreliable (paper: min 0.3 m)
+    max_range_m: float = 4.00      # effective range: nothing nearer -> the bin is a "no return" (full mapping)
+    # The robot's own body in base_link (Scout-Mini 0.612 x 0.580 m plus a margin for cables and mounts). Returns
+    # inside it are dropped; a bin whose in-band returns all hit the body is occluded (NaN), never "no return".
+    self_x_m: tuple[float, float] = (-0.36, 0.36)
+    self_y_m: tuple[float, float] = (-0.34, 0.34)
+    self_z_max_m: float = 0.70
+
+    def __post_init__(self) -> None:
+        positive("bin_width_deg", self.bin_width_deg)
+        positive("max_range_m", self.max_range_m)
+        if not 0.0 <= self.min_range_m < self.max_range_m:
+            raise ValueError("need 0 <= min_range_m < max_range_m")
+        if not self.z_min_m < self.z_max_m:
+            raise ValueError("need z_min_m < z_max_m")
+        if abs(360.0 / self.bin_width_deg - round(360.0 / self.bin_width_deg)) > 1e-9:
+            raise ValueError("bin_width_deg must divide 360")
+
+    @property
+    def n_bins(self) -> int:
+        return int(round(360.0 / self.bin_width_deg))
+
+
+@dataclass(frozen=True)
+class BoundaryConfig:
+    """Optional exploration boundary in ``odom``: a polygon (>= 3 vertices) or a radius about the start (odom
+    origin). Only with a boundary can an explorer terminate on coverage."""
+    polygon_xy_m: tuple[tuple[float, float], ...] = ()
+    radius_m: float = 0.0          # 0 = no radius boundary
+
+    def __post_init__(self) -> None:
+        if self.polygon_xy_m and len(self.polygon_xy_m) < 3:
+            raise ValueError("polygon_xy_m needs at least 3 vertices")
+        if self.polygon_xy_m and self.radius_m > 0:
+            raise ValueError("set polygon_xy_m or radius_m, not both")
+        if self.radius_m < 0:
+            raise ValueError("radius_m must be >= 0")
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.polygon_xy_m) or self.radius_m > 0
+
+
+@dataclass(frozen=True)
+class MappingConfig:
+    resolution_m: float = 0.05
+    mode: Literal["full", "semi"] = "full"   # full: no-return beams clear to max range; semi: they are ignored
+    p_hit: float = 0.70
+    p_miss: float = 0.40
+    p_clamp_min: float = 0.12
+    p_clamp_max: float = 0.97
+    p_occupied: float = 0.65       # tri-state: p >= this is OCCUPIED (map_server's occupied_thresh)
+    p_free: float = 0.45           # tri-state: p <= this is FREE (one miss, p = 0.4, is enough)
+    initial_size_m: float = 20.0   # the grid starts as a square this wide centred on the odom origin ...
+    grow_margin_m: float = 6.0     # ... and grows in steps of at least this much whenever a scan nears its edge
+    inflation_margin_m: float = 0.02      # lethal = inscribed radius (0.29) + this
+    unknown_is_lethal: bool = False       # planners decide unknown themselves from tri/cost; True marks it lethal
+    reach_seed_radius_m: float = 0.35     # if the robot's cell is not passable, seed reach from the nearest one
+    max_pose_extrapolation_s: float = 0.15   # scans newer than the last odometry pose by more than this: skipped
+    projection: ProjectionConfig = field(default_factory=ProjectionConfig)
+    boundary: BoundaryConfig = field(default_factory=BoundaryConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("resolution_m", "initial_size_m", "grow_margin_m"):
+            positive(name, getattr(self, name))
+        if self.inflation_margin_m < 0:
+            raise ValueError("inflation_margin_m must be >= 0")
+        probs = (self.p_clamp_min, self.p_miss, self.p_free, self.p_occupied, self.p_hit, self.p_clamp_max)
+        if not all(0.0 < p < 1.0 for p in probs):
+            raise ValueError("probabilities must lie in (0, 1)")
+        if not (self.p_clamp_min < self.p_miss < 0.5 < self.p_hit < self.p_clamp_max):
+            raise ValueError("need p_clamp_min < p_miss < 0.5 < p_hit < p_clamp_max")
+        if not (self.p_clamp_min < self.p_free < 0.5 < self.p_occupied < self.p_clamp_max):
+            raise ValueError("need p_clamp_min < p_free < 0.5 < p_occupied < p_clamp_max")
+
+    # Log-odds forms used by the kernels (l = log(p / (1 - p)); prior p = 0.5 is l = 0).
+    @property
+    def l_hit(self) -> float:
+        return logit(self.p_hit)
+
+    @property
+    def l_miss(self) -> float:
+        return logit(self.p_miss)
+
+    @property
+    def l_min(self) -> float:
+        return logit(self.p_clamp_min)
+
+    @property
+    def l_max(self) -> float:
+        return logit(self.p_clamp_max)
+
+    @property
+    def l_occupied(self) -> float:
+        return logit(self.p_occupied)
+
+    @property
+    def l_free(self) -> float:
+        return logit(self.p_free)

@@ -1,0 +1,112 @@
+"""Reachability equals the known path distance on small grids and a brute-force Dijkstra on random ones."""
+from __future__ import annotations
+
+import heapq
+import math
+
+import numpy as np
+import pytest
+
+from runtime.mapping.layers import reach_seeds
+from runtime.mapping.reachability import DIAG_UNITS, ORTH_UNITS, Reachability, reach_field
+from runtime.mapping.snapshot import GridGeometry
+
+RES = 0.05
+
+
+def dijkstra_reference(passable: np.ndarray, src: tuple[int, int]) -> np.ndarray:
+    """Textbook heap Dijkstra, same moves (8-connected, no corner cutting), exact sqrt(2) diagonals."""
+    h, w = passable.shape
+    dist = np.full((h, w), np.inf)
+    dist[src] = 0.0
+    heap = [(0.0, src)]
+    while heap:
+        d, (y, x) = heapq.heappop(heap)
+        if d > dist[y, x]:
+            continue
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                if dy == dx == 0:
+                    continue
+                ny, nx = y + dy, x + dx
+                if not (0 <= ny < h and 0 <= nx < w) or not passable[ny, nx]:
+                    continue
+                if dy and dx and not (passable[y + dy, x] and passable[y, x + dx]):
+                    continue
+                nd = d + (math.sqrt(2.0) if dy and dx else 1.0)
+                if nd < dist[ny, nx]:
+                    dist[ny, nx] = nd
+                    heapq.heappush(heap, (nd, (ny, nx)))
+    return dist * RES
+
+
+def test_straight_corridor_is_exact():
+    passable = np.zeros((5, 50), dtype=bool)
+    passable[2, :] = True
+    r = reach_field(passable, (2, 0), RES)
+    np.testing.assert_allclose(r[2], np.arange(50) * RES, rtol=1e-6)
+    assert np.isinf(r[[0, 1, 3, 4]]).all()
+
+
+def test_diagonal_is_within_the_unit_approximation():
+    passable = np.ones((30, 30), dtype=bool)
+    r = reach_field(passable, (0, 0), RES)
+    true = 29 * math.sqrt(2) * RES
+    assert r[29, 29] == pytest.approx(29 * DIAG_UNITS / ORTH_UNITS * RES, rel=1e-6)
+    assert abs(r[29, 29] - true) / true < 0.002
+
+
+def test_wall_with_a_gap_forces_the_detour():
+    passable = np.ones((21, 21), dtype=bool)
+    passable[:, 10] = False
+    passable[20, 10] = True          # the only way across is the gap at the top row
+    r = reach_field(passable, (10, 0), RES)
+    ref = dijkstra_reference(passable, (10, 0))
+    np.testing.assert_allclose(r[np.isfinite(ref)], ref[np.isfinite(ref)], rtol=0.003)
+    assert r[10, 20] > 20 * RES * 1.2          # longer than the straight line through the wall
+
+
+def test_no_corner_cutting_between_diagonal_blocks():
+    passable = np.ones((3, 3), dtype=bool)
+    passable[0, 1] = passable[1, 0] = False
+    r = reach_field(passable, (0, 0), RES)
+    assert np.isinf(r[1, 1])                  # boxed in: both orthogonal cells blocked
+
+
+def test_random_grids_match_reference():
+    rng = np.random.default_rng(11)
+    for _ in range(5):
+        passable = rng.random((40, 50)) > 0.3
+        passable[20, 25] = True
+        r = reach_field(passable, (20, 25), RES)
+        ref = dijkstra_reference(passable, (20, 25))
+        np.testing.assert_array_equal(np.isfinite(r), np.isfinite(ref))
+        fin = np.isfinite(ref)
+        np.testing.assert_allclose(r[fin], ref[fin], rtol=0.003, atol=1e-6)
+
+
+def test_impassable_source_reaches_nothing_and_buffers_are_reused():
+    passable = np.ones((10, 10), dtype=bool)
+    passable[5, 5] = False
+    solver = Reachability()
+    assert np.isinf(solver.field(passable, [(5, 5, 0.0)], RES)).all()
+    again = solver.field(passable, [(0, 0, 0.0)], RES)
+    assert again[0, 0] == 0.0 and np.isfinite(again).sum() == 99
+
+
+def test_queue_overflow_grows_and_stays_exact(monkeypatch):
+    import runtime.mapping.reachability as reach_mod
+    monkeypatch.setattr(reach_mod, "_QUEUE_BITS", 4)     # 16 pending entries: an open 30x30 field overflows
+    passable = np.ones((30, 30), dtype=bool)
+    r = reach_mod.Reachability().field(passable, [(15, 15, 0.0)], RES)
+    assert np.isfinite(r).all()
+    assert r[15, 0] == pytest.approx(15 * RES, rel=1e-6)
+
+
+def test_seed_moves_to_the_nearest_passable_cell():
+    geo = GridGeometry(RES, 0.0, 0.0, 20, 20)
+    passable = np.zeros((20, 20), dtype=bool)
+    passable[10, 13] = True                    # 3 cells right of the robot's cell (10, 10)
+    seeds = reach_seeds(passable, geo, (0.525, 0.525), 0.35)
+    assert seeds[0][:2] == (10, 13) and seeds[0][2] == pytest.approx(0.15)
+    assert reach_seeds(passable, geo, (0.525, 0.525), 0.1) == []
