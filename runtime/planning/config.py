@@ -1,0 +1,37 @@
+"""Planner settings (TOML table ``[planner]``), validated on construction."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..config import positive
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """A* on the map stage's inflated grid.
+
+    A step into a cell costs its length (1 or sqrt 2 cells) times the cell's multiplier:
+    ``1 + cost_weight * cost / 252`` on the inflation ramp (so 1 in open space), ``1 + unknown_cost`` for an
+    unknown cell when ``unknown_traversable`` is on; lethal cells (and unknown ones when it is off) are walls.
+    Every multiplier is >= 1, so the octile heuristic stays admissible.
+    """
+    unknown_traversable: bool = False   # plan through unknown cells (the map stage's lethal mask still wins)
+    cost_weight: float = 3.0            # extra cost of a cell at the top of the inflation ramp, per free cell
+    unknown_cost: float = 1.0           # extra cost of an unknown cell, per free cell (only if traversable)
+    max_expansions: int = 2_000_000     # search bound; beyond it the query fails with PlannerTimedOut
+    deadline_check_every: int = 16_384  # expansions between calls of the caller's ``expired()``
+    heuristic_weight: float = 1.0       # > 1 is weighted A*: fewer expansions, paths up to that factor longer
+    prune: bool = True                  # line-of-sight shortcutting of the cell path
+    start_escape_radius_m: float = 0.0  # a start inside lethal cells may step to the nearest free cell this close
+
+    def __post_init__(self) -> None:
+        if self.cost_weight < 0:
+            raise ValueError(f"cost_weight must be >= 0 (got {self.cost_weight})")
+        if self.unknown_cost < 0:
+            raise ValueError(f"unknown_cost must be >= 0 (got {self.unknown_cost})")
+        positive("max_expansions", self.max_expansions)
+        positive("deadline_check_every", self.deadline_check_every)
+        if not self.heuristic_weight >= 1.0:
+            raise ValueError(f"heuristic_weight must be >= 1 (got {self.heuristic_weight})")
+        if self.start_escape_radius_m < 0:
+            raise ValueError(f"start_escape_radius_m must be >= 0 (got {self.start_escape_radius_m})")

@@ -1,0 +1,270 @@
+"""A*: optimality against a brute-force Dijkstra, typed failures, pruning, bounds."""
+from __future__ import annotations
+
+import heapq
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from runtime.config import ConfigError, from_dict
+from runtime.mapping.snapshot import FREE, OCCUPIED, UNKNOWN, GridGeometry, MapSnapshot
+from runtime.planning import (AStarPlanner, GoalOccupied, NoPathFound, PlannerConfig, PlannerTimedOut,
+                              StartOccupied, cost_lut, plan)
+from runtime.planning import kernels
+
+RES = 0.05
+
+
+def make_snapshot(tri: np.ndarray, res: float = RES, lethal_m: float = 0.31, ramp_m: float = 0.42,
+                  stamp_s: float = 3.0) -> MapSnapshot:
+    """The map stage's layers, built the way its contract says (distance to OCCUPIED, ramp, 254/255)."""
+    dist = cv2.distanceTransform((tri != OCCUPIED).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * res
+    lethal = dist <= lethal_m
+    cost = np.clip(np.rint((ramp_m - dist) * 252 / (ramp_m - lethal_m)), 0, 252).astype(np.uint8)
+    cost[tri == UNKNOWN] = 255
+    cost[lethal] = 254
+    geo = GridGeometry(res, 0.0, 0.0, *tri.shape)
+    zeros = np.zeros(tri.shape, np.float32)
+    return MapSnapshot(stamp_s, geo, tri, zeros, lethal, cost, zeros, (0.0, 0.0), 0.0)
+
+
+def raw_snapshot(lethal: np.ndarray, cost: np.ndarray, res: float = RES) -> MapSnapshot:
+    """A snapshot with hand-set layers (for grids too small for real inflation)."""
+    tri = np.where(cost == 255, UNKNOWN, FREE).astype(np.uint8)
+    geo = GridGeometry(res, 0.0, 0.0, *lethal.shape)
+    zeros = np.zeros(lethal.shape, np.float32)
+    return MapSnapshot(0.0, geo, tri, zeros, lethal, cost, zeros, (0.0, 0.0), 0.0)
+
+
+def centre(iy: int, ix: int, res: float = RES) -> tuple[float, float]:
+    return ((ix + 0.5) * res, (iy + 0.5) * res)
+
+
+def dijkstra(lethal: np.ndarray, cost: np.ndarray, lut: np.ndarray, start, goal) -> float:
+    """Plain heapq Dijkstra over the same move model (8-connected, no corner squeezing); cost in cells."""
+    h, w = lethal.shape
+
+    def ok(y, x):
+        return 0 <= y < h and 0 <= x < w and not lethal[y, x] and math.isfinite(lut[cost[y, x]])
+
+    best = {start: 0.0}
+    queue = [(0.0, start)]
+    while queue:
+        d, (y, x) = heapq.heappop(queue)
+        if (y, x) == goal:
+            return d
+        if d > best[(y, x)]:
+            continue
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                ny, nx = y + dy, x + dx
+                if (dy, dx) == (0, 0) or not ok(ny, nx):
+                    continue
+                if dy and dx and not (ok(y, nx) and ok(ny, x)):
+                    continue
+                nd = d + (math.sqrt(2.0) if dy and dx else 1.0) * lut[cost[ny, nx]]
+                if nd < best.get((ny, nx), math.inf):
+                    best[(ny, nx)] = nd
+                    heapq.heappush(queue, (nd, (ny, nx)))
+    return math.inf
+
+
+def random_grid(rng: np.random.Generator, shape=(24, 24), p_wall=0.25, p_unknown=0.1):
+    lethal = rng.random(shape) < p_wall
+    cost = rng.integers(0, 253, size=shape).astype(np.uint8)
+    cost[rng.random(shape) < p_unknown] = 255
+    cost[lethal] = 254
+    return lethal, cost
+
+
+def test_matches_brute_force_dijkstra_on_random_grids():
+    rng = np.random.default_rng(7)
+    checked = 0
+    for trial in range(60):
+        lethal, cost = random_grid(rng)
+        config = PlannerConfig(unknown_traversable=bool(trial % 2), cost_weight=float(trial % 4), prune=False)
+        lut = cost_lut(config)
+        free = np.argwhere(~lethal & np.isfinite(lut[cost]))
+        s, g = (tuple(int(v) for v in free[i]) for i in rng.choice(len(free), 2, replace=False))
+        truth = dijkstra(lethal, cost, lut, s, g)
+        snap = raw_snapshot(lethal, cost)
+        if math.isinf(truth):
+            with pytest.raises(NoPathFound):
+                plan(snap, centre(*s), centre(*g), config)
+            continue
+        path = plan(snap, centre(*s), centre(*g), config)
+        assert path.extra["cost_m"] == pytest.approx(truth * RES, rel=1e-5)
+        # the unpruned path is a chain of 8-connected passable cells whose step costs add up to cost_m
+        cells = np.stack(snap.geometry.cells_of(path.xy_m[1:-1]), axis=1) if len(path.xy_m) > 2 else None
+        if cells is not None:
+            assert np.abs(np.diff(cells, axis=0)).max() <= 1
+            assert not lethal[cells[:, 0], cells[:, 1]].any()
+        checked += 1
+    assert checked >= 25
+
+
+def test_known_shortest_path_around_a_wall():
+    # 20x20 free grid, wall at column 10 from row 0 to row 15: the path must go over its top end (row 16+).
+    lethal = np.zeros((20, 20), bool)
+    lethal[0:16, 10] = True
+    cost = np.zeros((20, 20), np.uint8)
+    cost[lethal] = 254
+    path = plan(raw_snapshot(lethal, cost), centre(2, 2), centre(2, 18), PlannerConfig(prune=False))
+    # optimal: (2,2) -> (16,9) is 7 diagonal + 7 straight moves; (16,9) -> (16,10) -> (16,11) must be straight
+    # (no diagonal past the wall's end corner); then the mirror image down to (2,18): 14*sqrt2 + 16 cells.
+    assert path.extra["cost_m"] == pytest.approx((14 * math.sqrt(2) + 16) * RES, rel=1e-6)
+    ys = np.floor(path.xy_m[:, 1] / RES)
+    assert ys.max() >= 16
+
+
+def test_open_space_path_is_straight_after_pruning():
+    tri = np.full((60, 60), FREE, np.uint8)
+    snap = make_snapshot(tri)
+    path = plan(snap, (0.4, 0.4), (2.6, 1.5))
+    assert path.xy_m.shape == (2, 2)
+    assert path.xy_m[0] == pytest.approx((0.4, 0.4)) and path.xy_m[-1] == pytest.approx((2.6, 1.5))
+    assert path.extra["length_m"] == pytest.approx(math.hypot(2.2, 1.1))
+    assert path.stamp_s == snap.stamp_s and path.frame == "odom"
+
+
+def test_pruned_path_stays_clear_and_shorter():
+    tri = np.full((80, 80), FREE, np.uint8)
+    tri[0:55, 40] = OCCUPIED
+    tri[25:80, 20] = OCCUPIED
+    snap = make_snapshot(tri)
+    start, goal = (0.5, 3.5), (3.5, 0.5)
+    raw = plan(snap, start, goal, PlannerConfig(prune=False))
+    pruned = plan(snap, start, goal)
+    assert len(pruned.xy_m) < len(raw.xy_m) / 5
+    assert pruned.extra["length_m"] <= raw.extra["length_m"] + 1e-9
+    lut = cost_lut(PlannerConfig())
+    cells = [snap.geometry.cell_of(*p) for p in pruned.xy_m]
+    for (y0, x0), (y1, x1) in zip(cells, cells[1:]):
+        assert kernels.segment_clear(snap.lethal, snap.cost, lut, y0, x0, y1, x1, np.inf)
+    # dense samples along the polyline never touch a lethal cell
+    for a, b in zip(pruned.xy_m, pruned.xy_m[1:]):
+        t = np.linspace(0, 1, 200)[:, None]
+        iy, ix = snap.geometry.cells_of(a + t * (b - a))
+        assert not snap.lethal[iy, ix].any()
+
+
+def test_segment_clear_checks_both_cells_at_a_corner():
+    lethal = np.zeros((5, 5), bool)
+    cost = np.zeros((5, 5), np.uint8)
+    lut = cost_lut(PlannerConfig())
+    assert kernels.segment_clear(lethal, cost, lut, 0, 0, 4, 4, np.inf)
+    lethal[1, 2] = True                      # touches the diagonal only at a corner
+    assert not kernels.segment_clear(lethal, cost, lut, 0, 0, 4, 4, np.inf)
+    assert kernels.segment_clear(lethal, cost, lut, 0, 0, 0, 4, np.inf)
+
+
+def test_cost_ramp_pushes_path_away_from_walls():
+    tri = np.full((60, 100), FREE, np.uint8)
+    tri[0, :] = OCCUPIED                     # a wall along the bottom edge
+    snap = make_snapshot(tri)
+    near = (0.4, 0.4)                        # 0.375 m from the wall centres: on the ramp
+    for weight, expect_away in ((0.0, False), (20.0, True)):
+        path = plan(snap, near, (4.6, 0.4), PlannerConfig(cost_weight=weight, prune=False))
+        assert bool(path.xy_m[:, 1].max() > 0.45) is expect_away
+
+
+def test_unknown_traversable_or_not():
+    tri = np.full((40, 40), FREE, np.uint8)
+    tri[:, 18:22] = UNKNOWN                  # an unknown band splits the grid
+    snap = make_snapshot(tri)
+    with pytest.raises(NoPathFound) as err:
+        plan(snap, (0.5, 1.0), (1.5, 1.0), PlannerConfig(unknown_traversable=False))
+    assert err.value.expansions > 0
+    path = plan(snap, (0.5, 1.0), (1.5, 1.0), PlannerConfig(unknown_traversable=True, unknown_cost=1.0))
+    assert path.extra["cost_m"] > path.extra["length_m"]      # 4 unknown cells cost double
+
+
+def test_start_and_goal_failures_say_why():
+    tri = np.full((40, 40), FREE, np.uint8)
+    tri[20, 20] = OCCUPIED
+    tri[0:5, 0:5] = UNKNOWN
+    snap = make_snapshot(tri)
+    with pytest.raises(StartOccupied) as e:
+        plan(snap, (1.02, 1.02), (1.8, 1.8))
+    assert e.value.reason == "lethal" and e.value.start_cell == (20, 20)
+    with pytest.raises(GoalOccupied) as e:
+        plan(snap, (1.8, 1.8), (1.0, 1.1))
+    assert e.value.reason == "lethal"
+    with pytest.raises(GoalOccupied) as e:
+        plan(snap, (1.8, 1.8), (0.1, 0.1))
+    assert e.value.reason == "unknown"
+    with pytest.raises(StartOccupied) as e:
+        plan(snap, (-1.0, 0.5), (1.8, 1.8))
+    assert e.value.reason == "outside_grid"
+    with pytest.raises(GoalOccupied) as e:
+        plan(snap, (1.8, 1.8), (5.0, 0.5))
+    assert e.value.reason == "outside_grid" and "outside grid" in str(e.value)
+
+
+def test_start_escape_steps_out_of_the_inflation():
+    tri = np.full((40, 40), FREE, np.uint8)
+    tri[20, 20] = OCCUPIED
+    snap = make_snapshot(tri)
+    start = (1.025 + 0.28, 1.025)            # 0.28 m from the obstacle: lethal, the edge is 0.31 m away
+    with pytest.raises(StartOccupied):
+        plan(snap, start, (1.8, 1.8))
+    path = plan(snap, start, (1.8, 0.2), PlannerConfig(start_escape_radius_m=0.1))
+    assert path.xy_m[0] == pytest.approx(start)
+    first = snap.geometry.cell_of(*path.xy_m[1])
+    assert not snap.lethal[first]
+
+
+def test_max_expansions_and_deadline_bound_the_search():
+    tri = np.full((100, 100), FREE, np.uint8)
+    snap = make_snapshot(tri)
+    with pytest.raises(PlannerTimedOut) as e:
+        plan(snap, (0.5, 0.5), (4.5, 4.5), PlannerConfig(max_expansions=50))
+    assert e.value.reason == "max_expansions" and e.value.expansions == 50
+    calls = []
+
+    def expired() -> bool:
+        calls.append(1)
+        return len(calls) >= 3
+
+    with pytest.raises(PlannerTimedOut) as e:
+        plan(snap, (0.5, 0.5), (4.5, 4.5), PlannerConfig(deadline_check_every=10), expired=expired)
+    assert e.value.reason == "deadline" and e.value.expansions == 30
+    # the same query with room to finish: the deadline is polled but never fires
+    path = plan(snap, (0.5, 0.5), (4.5, 4.5), PlannerConfig(deadline_check_every=10), expired=lambda: False)
+    assert path.extra["expansions"] > 30
+
+
+def test_planner_reuses_buffers_without_leaking_state():
+    rng = np.random.default_rng(3)
+    planner = AStarPlanner(PlannerConfig(prune=False, unknown_traversable=True))
+    lut = cost_lut(planner.config)
+    for shape in ((20, 20), (20, 20), (30, 17), (30, 17)):
+        lethal, cost = random_grid(rng, shape, p_wall=0.15)
+        free = np.argwhere(~lethal)
+        s, g = tuple(free[0]), tuple(free[-1])
+        truth = dijkstra(lethal, cost, lut, s, g)
+        if math.isinf(truth):
+            continue
+        path = planner.plan(raw_snapshot(lethal, cost), centre(*s), centre(*g))
+        assert path.extra["cost_m"] == pytest.approx(truth * RES, rel=1e-5)
+
+
+def test_heuristic_weight_trades_optimality_for_expansions():
+    tri = np.full((120, 120), FREE, np.uint8)
+    tri[10:110, 60] = OCCUPIED
+    snap = make_snapshot(tri)
+    exact = plan(snap, (0.5, 3.0), (5.5, 3.0), PlannerConfig(prune=False))
+    greedy = plan(snap, (0.5, 3.0), (5.5, 3.0), PlannerConfig(prune=False, heuristic_weight=2.0))
+    assert greedy.extra["expansions"] < exact.extra["expansions"]
+    assert exact.extra["cost_m"] <= greedy.extra["cost_m"] <= 2.0 * exact.extra["cost_m"]
+
+
+def test_config_from_toml_table_and_validation():
+    cfg = from_dict(PlannerConfig, {"unknown_traversable": True, "max_expansions": 1000})
+    assert cfg.unknown_traversable and cfg.max_expansions == 1000
+    with pytest.raises(ConfigError, match="heuristic_weight"):
+        from_dict(PlannerConfig, {"heuristic_weight": 0.5})
+    with pytest.raises(ConfigError, match="max_expanshuns: unknown key"):
+        from_dict(PlannerConfig, {"max_expanshuns": 3})
