@@ -117,3 +117,49 @@ def test_scan_from_pose_rotates_with_yaw():
 def test_range_model_rejects_nonsense(kwargs):
     with pytest.raises(ValueError):
         RangeModel(**kwargs)
+
+
+def reference_distance(blocked: np.ndarray, res: float, x: float, y: float, theta: float, max_range: float) -> float:
+    """Independent oracle: list every grid-line crossing along the ray, in order, and test the cell entered."""
+    h, w = blocked.shape
+    px, py, dx, dy = x / res, y / res, math.cos(theta), math.sin(theta)
+    ix, iy = math.floor(px), math.floor(py)
+    if blocked[iy, ix]:
+        return 0.0
+    events = []
+    for k in range(w + 1):
+        if dx != 0 and (k - px) / dx > 0:
+            events.append(((k - px) / dx, 0))
+    for k in range(h + 1):
+        if dy != 0 and (k - py) / dy > 0:
+            events.append(((k - py) / dy, 1))
+    for t, axis in sorted(events):
+        if t * res > max_range:
+            return NO_HIT
+        # The cell just past the crossing: evaluate the ray a hair further on.
+        cx, cy = math.floor(px + (t + 1e-9) * dx), math.floor(py + (t + 1e-9) * dy)
+        if not (0 <= cx < w and 0 <= cy < h):
+            return NO_HIT
+        if blocked[cy, cx]:
+            return t * res
+    return NO_HIT
+
+
+def test_random_maps_match_an_independent_oracle():
+    """The clearance jumps must never skip a wall: compare with a crossing-list oracle on cluttered maps."""
+    rng = np.random.default_rng(11)
+    for density in (0.001, 0.004, 0.02, 0.05, 0.1, 0.2):      # sparse maps make the rays jump
+        blocked = rng.random((90, 110)) < density
+        blocked[45, 55] = False
+        rc = Raycaster(blocked, GridFrame(0.1))
+        theta = rng.uniform(-math.pi, math.pi, 60)
+        got = rc.distances(5.53, 4.54, theta, 8.0)
+        want = [reference_distance(blocked, 0.1, 5.53, 4.54, th, 8.0) for th in theta]
+        np.testing.assert_allclose(got, want, atol=1e-9)
+
+
+def test_clearance_is_distance_to_walls_in_cells():
+    rc = box_room(20, 0.1)
+    assert rc.clearance[0, 5] == 0.0
+    assert rc.clearance[10, 1] == pytest.approx(1.0)
+    assert rc.clearance[10, 10] == pytest.approx(9.0)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numba
 import numpy as np
 
@@ -29,49 +30,63 @@ NO_RETURN_NEAR = 2         # the reading fell below min range: the sensor report
 DROPOUT = 3                # a random dropout: the sensor reports nothing
 
 
-@numba.njit(cache=True, nogil=True, fastmath=False)
-def _cast_kernel(blocked, res, ox, oy, xs, ys, thetas, max_range, out):  # pragma: no cover - compiled
+_SQRT2 = math.sqrt(2.0)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def traverse(blocked, clearance, px, py, theta, max_t):  # pragma: no cover - compiled
+    """Walk the grid from (px, py) (in cell units, relative to the grid origin) along heading ``theta`` until the
+    first blocked cell within ``max_t`` cells. Returns (t, ix, iy, axis): the distance in cells to where the ray
+    enters that cell (inf if none, 0 if it starts inside one), the cell, and the face it came through (0: a face
+    of constant x, 1: of constant y, -1: none).
+
+    Grid traversal (Amanatides-Woo), with every face time computed from the origin (no drift), sped up by
+    ``clearance`` (each cell's centre-to-centre distance to the nearest blocked cell, in cells): from any point
+    of a cell, a jump of clearance - sqrt(2) cannot reach a wall, so open space is crossed in a few jumps."""
     h, w = blocked.shape
-    max_t = max_range / res
-    for k in range(thetas.shape[0]):
-        px = (xs[k] - ox) / res
-        py = (ys[k] - oy) / res
-        dx = math.cos(thetas[k])
-        dy = math.sin(thetas[k])
-        ix = int(math.floor(px))
-        iy = int(math.floor(py))
-        out[k] = math.inf
-        if not (0 <= ix < w and 0 <= iy < h):
-            continue        # origins outside the grid see nothing (the world is open beyond it)
-        if blocked[iy, ix]:
-            out[k] = 0.0
+    ix = int(math.floor(px))
+    iy = int(math.floor(py))
+    if not (0 <= ix < w and 0 <= iy < h):
+        return math.inf, ix, iy, -1          # origins outside the grid see nothing (the world is open beyond it)
+    if blocked[iy, ix]:
+        return 0.0, ix, iy, -1
+    dx = math.cos(theta)
+    dy = math.sin(theta)
+    bx = 1 if dx > 0.0 else 0                # which face of the current cell the ray leaves through
+    by = 1 if dy > 0.0 else 0
+    t = 0.0
+    while True:
+        jump = clearance[iy, ix] - _SQRT2 - 0.01
+        if jump >= 1.0:
+            t += jump
+            if t > max_t:
+                return math.inf, ix, iy, -1
+            ix = int(math.floor(px + t * dx))
+            iy = int(math.floor(py + t * dy))
+            if not (0 <= ix < w and 0 <= iy < h):
+                return math.inf, ix, iy, -1
             continue
-        if dx > 0.0:
-            step_x, t_max_x, t_dx = 1, (ix + 1 - px) / dx, 1.0 / dx
-        elif dx < 0.0:
-            step_x, t_max_x, t_dx = -1, (px - ix) / -dx, -1.0 / dx
+        t_x = (ix + bx - px) / dx if dx != 0.0 else math.inf
+        t_y = (iy + by - py) / dy if dy != 0.0 else math.inf
+        if t_x < t_y:
+            t = t_x
+            ix += 1 if dx > 0.0 else -1
+            axis = 0
         else:
-            step_x, t_max_x, t_dx = 0, math.inf, math.inf
-        if dy > 0.0:
-            step_y, t_max_y, t_dy = 1, (iy + 1 - py) / dy, 1.0 / dy
-        elif dy < 0.0:
-            step_y, t_max_y, t_dy = -1, (py - iy) / -dy, -1.0 / dy
-        else:
-            step_y, t_max_y, t_dy = 0, math.inf, math.inf
-        while True:
-            if t_max_x < t_max_y:
-                t = t_max_x
-                ix += step_x
-                t_max_x += t_dx
-            else:
-                t = t_max_y
-                iy += step_y
-                t_max_y += t_dy
-            if t > max_t or not (0 <= ix < w and 0 <= iy < h):
-                break
-            if blocked[iy, ix]:
-                out[k] = t * res
-                break
+            t = t_y
+            iy += 1 if dy > 0.0 else -1
+            axis = 1
+        if t > max_t or not (0 <= ix < w and 0 <= iy < h):
+            return math.inf, ix, iy, -1
+        if blocked[iy, ix]:
+            return t, ix, iy, axis
+
+
+@numba.njit(cache=True, nogil=True)
+def _cast_kernel(blocked, clearance, res, ox, oy, xs, ys, thetas, max_ranges, out):  # pragma: no cover
+    for k in range(thetas.shape[0]):
+        t, _, _, _ = traverse(blocked, clearance, (xs[k] - ox) / res, (ys[k] - oy) / res, thetas[k], max_ranges[k] / res)
+        out[k] = t * res
 
 
 @dataclass(frozen=True)
@@ -92,24 +107,37 @@ class Raycaster:
         positive("resolution_m", frame.resolution_m)
         self._blocked = np.ascontiguousarray(blocked.astype(np.bool_))
         self._blocked.setflags(write=False)
+        # Distance from each cell centre to the nearest blocked cell centre, in cells (0 on walls); the grid's
+        # outside counts as open, as it does for the rays.
+        free = np.pad((~self._blocked).astype(np.uint8), 1, constant_values=1)
+        self._clearance = np.ascontiguousarray(
+            cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1], dtype=np.float64)
+        self._clearance.setflags(write=False)
         self.frame = frame
 
     @property
     def blocked(self) -> np.ndarray:
         return self._blocked
 
-    def distances(self, x_m, y_m, angles_rad, max_range_m: float) -> np.ndarray:
+    @property
+    def clearance(self) -> np.ndarray:
+        return self._clearance
+
+    def distances(self, x_m, y_m, angles_rad, max_range_m) -> np.ndarray:
         """Exact distance (m) along each ray to the first blocked cell, ``NO_HIT`` (inf) where there is none
-        within ``max_range_m``. ``x_m``/``y_m`` are scalars or arrays broadcast against ``angles_rad`` (map-frame
-        headings, CCW from +x), so every ray may start somewhere else (a moving sensor)."""
+        within ``max_range_m``. ``x_m``, ``y_m`` and ``max_range_m`` are scalars or arrays broadcast against
+        ``angles_rad`` (map-frame headings, CCW from +x), so every ray may start elsewhere (a moving sensor) and
+        stop at its own reach."""
         angles = np.asarray(angles_rad, dtype=np.float64)
         theta = np.ascontiguousarray(angles.ravel())
         xs = np.ascontiguousarray(np.broadcast_to(np.asarray(x_m, dtype=np.float64), angles.shape).ravel())
         ys = np.ascontiguousarray(np.broadcast_to(np.asarray(y_m, dtype=np.float64), angles.shape).ravel())
+        reach = np.ascontiguousarray(np.broadcast_to(np.asarray(max_range_m, dtype=np.float64),
+                                                     angles.shape).ravel())
         out = np.empty(theta.shape, dtype=np.float64)
         f = self.frame
-        _cast_kernel(self._blocked, float(f.resolution_m), float(f.origin_x_m), float(f.origin_y_m),
-                     xs, ys, theta, float(max_range_m), out)
+        _cast_kernel(self._blocked, self._clearance, float(f.resolution_m), float(f.origin_x_m), float(f.origin_y_m),
+                     xs, ys, theta, reach, out)
         return out.reshape(angles.shape)
 
 
@@ -134,7 +162,9 @@ class RangeModel:
         """Noisy readings of true distances (inf = no hit). The noise and dropout draws are made for every ray,
         hit or not, in array order, so a seed reproduces a scan whatever the scene."""
         true_m = np.asarray(true_m, dtype=np.float64)
-        noise = rng.standard_normal(true_m.shape) * self.noise_std_m if self.noise_std_m > 0 else 0.0
+        # float32 draws: half the cost, and 7 significant digits are plenty for a centimetre-scale noise.
+        noise = (rng.standard_normal(true_m.shape, dtype=np.float32) * np.float32(self.noise_std_m)
+                 if self.noise_std_m > 0 else 0.0)
         dropped = rng.random(true_m.shape) < self.dropout_prob if self.dropout_prob > 0 else None
         with np.errstate(invalid="ignore"):
             reading = true_m + noise
