@@ -19,6 +19,7 @@ BUILTIN = (
     "runtime.commands.lidar",
     "runtime.commands.can",
     "runtime.commands.bench",
+    "runtime.commands.bench_can",
 )
 
 

@@ -131,6 +131,19 @@ class BaseStatus:
 
 
 @dataclass(frozen=True)
+class BmsState:
+    """Scout 0x361 battery management (+ the latest 0x362 words). Scales unverified on a Scout Mini."""
+    stamp_s: float
+    soc_pct: float
+    soh_pct: float
+    voltage_v: float
+    current_a: float
+    temperature_c: float
+    alarm_word: int = 0      # 0x362 alarm status 1 (high byte) and 2
+    warning_word: int = 0    # 0x362 warning status 1 (high byte) and 2
+
+
+@dataclass(frozen=True)
 class Goal:
     stamp_s: float
     x_m: float

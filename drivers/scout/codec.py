@@ -1,0 +1,145 @@
+"""Scout-Mini protocol V2 frames <-> SI values, through cantools and ``scout_mini.dbc``.
+
+Decoding never raises: a frame that cannot be decoded comes back as a ``Rejected`` with a reason from ``REASONS``
+(counted by the caller). Protocol V1 frames are recognised by id and rejected as "protocol V1 base, not
+supported" instead of being misdecoded (V1 reuses 0x211 for something else, so once a V1-only id has been seen
+0x211 is rejected too).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Union
+
+import can
+import cantools
+
+DBC_PATH = Path(__file__).with_name("scout_mini.dbc")
+
+# ids (protocol V2)
+MOTION_COMMAND = 0x111
+LIGHT_COMMAND = 0x121
+CONTROL_MODE_COMMAND = 0x421
+ERROR_CLEAR_COMMAND = 0x441
+SYSTEM_STATE = 0x211
+MOTION_STATE = 0x221
+LIGHT_STATE = 0x231
+RC_STATE = 0x241
+ODOMETRY = 0x311
+BMS_BASIC = 0x361
+BMS_EXTENDED = 0x362
+
+HOST_TO_BASE = frozenset({MOTION_COMMAND, LIGHT_COMMAND, CONTROL_MODE_COMMAND, ERROR_CLEAR_COMMAND})
+
+# 0x211 enumerations
+VEHICLE_NORMAL, VEHICLE_ESTOP, VEHICLE_EXCEPTION = 0, 1, 2
+MODE_STANDBY, MODE_CAN, MODE_SERIAL, MODE_RC = 0, 1, 2, 3
+
+# Protocol V1 ids a V1 base emits or expects (ugv_sdk protocol_v1 header, Scout manual v1.2.16); 0x151 is the id
+# ugv_sdk's protocol detector keys on.
+V1_IDS = frozenset({0x130, 0x131, 0x140, 0x141, 0x151, 0x200, 0x201, 0x202, 0x203, 0x210})
+V1_AMBIGUOUS_IDS = frozenset({SYSTEM_STATE})   # V1's 0x211 is the "value-set state", not V2's system state
+V1_ERROR = "protocol V1 base, not supported"
+
+# The manual gives 0x421/0x441 a DLC of 1 while ugv_sdk sends 8: accept anything from 1 to 8 for those.
+_SHORT_OK = {CONTROL_MODE_COMMAND: 1, ERROR_CLEAR_COMMAND: 1}
+
+REASONS = ("unknown_id", "wrong_dlc", "error_frame", "remote_frame", "extended_id", "protocol_v1", "undecodable")
+
+
+@dataclass(frozen=True)
+class Decoded:
+    frame_id: int
+    name: str                          # the DBC message name
+    signals: dict                      # SI values; enumerations as ints
+
+
+@dataclass(frozen=True)
+class Rejected:
+    frame_id: int
+    reason: str                        # one of REASONS
+    detail: str
+
+
+DecodeResult = Union[Decoded, Rejected]
+
+
+def fault_flags(fault_code: int) -> dict[str, bool]:
+    """The three fault flags every source agrees on, read from either byte of the raw 0x211 word.
+
+    The Scout V2 manual puts them in byte 4 (the word's high byte), ugv_sdk and the Tracer Mini manual in byte 5,
+    so a bit in either byte sets the flag. Everything else in the word stays raw (unverified on a Scout Mini).
+    """
+    both = ((fault_code >> 8) | fault_code) & 0xFF
+    return {"battery_fault": bool(both & 0x01), "battery_warning": bool(both & 0x02),
+            "rc_signal_loss": bool(both & 0x04)}
+
+
+class ScoutCodec:
+    """Encode/decode through the DBC. One instance per stream: it remembers whether a V1 base was seen."""
+
+    def __init__(self, dbc_path: Path = DBC_PATH) -> None:
+        self.db = cantools.database.load_file(str(dbc_path), strict=True)
+        self._by_id = {m.frame_id: m for m in self.db.messages}
+        self.v1_seen = False
+
+    def message_name(self, frame_id: int) -> str | None:
+        m = self._by_id.get(frame_id)
+        return m.name if m is not None else None
+
+    def enum_names(self, frame_id: int) -> dict[str, dict[int, str]]:
+        """Signal -> {value: name} for the enumerated signals of a message."""
+        m = self._by_id.get(frame_id)
+        if m is None:
+            return {}
+        return {s.name: {int(k): str(v) for k, v in s.choices.items()} for s in m.signals if s.choices}
+
+    # --- decoding -------------------------------------------------------------------------------------------
+    def decode(self, msg: can.Message) -> DecodeResult:
+        fid = int(msg.arbitration_id)
+        if msg.is_error_frame:
+            return Rejected(fid, "error_frame", "error frame")
+        if msg.is_remote_frame:
+            return Rejected(fid, "remote_frame", "remote frame")
+        if msg.is_extended_id:
+            return Rejected(fid, "extended_id", "29-bit id (the Scout uses 11-bit ids)")
+        if fid in V1_IDS:
+            self.v1_seen = True
+            return Rejected(fid, "protocol_v1", V1_ERROR)
+        if self.v1_seen and fid in V1_AMBIGUOUS_IDS:
+            return Rejected(fid, "protocol_v1", V1_ERROR)
+        m = self._by_id.get(fid)
+        if m is None:
+            return Rejected(fid, "unknown_id", "unknown id")
+        data = bytes(msg.data or b"")
+        min_len = _SHORT_OK.get(fid, m.length)
+        if not (min_len <= len(data) <= m.length) or msg.dlc != len(data):
+            return Rejected(fid, "wrong_dlc", f"wrong length {len(data)} (expected {m.length})")
+        try:
+            values = m.decode(data.ljust(m.length, b"\0"), decode_choices=False, scaling=True)
+        except Exception as exc:  # cantools raises its own DecodeError and struct/bitstruct errors
+            return Rejected(fid, "undecodable", f"{type(exc).__name__}: {exc}")
+        return Decoded(fid, m.name, dict(values))
+
+    # --- encoding -------------------------------------------------------------------------------------------
+    def encode(self, frame_id: int, signals: dict, *, timestamp: float = 0.0) -> can.Message:
+        """A V2 frame from SI values; signals left out are 0. Out-of-range values raise (cantools strict)."""
+        m = self._by_id[frame_id]
+        values = {s.name: 0 for s in m.signals}
+        values.update(signals)
+        data = m.encode(values, strict=True)
+        return can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, is_rx=False,
+                           timestamp=timestamp)
+
+    def motion_command(self, v_mps: float, omega_radps: float, *, timestamp: float = 0.0) -> can.Message:
+        if not (math.isfinite(v_mps) and math.isfinite(omega_radps)):
+            raise ValueError("motion command must be finite")
+        return self.encode(MOTION_COMMAND, {"linear_velocity_mps": v_mps, "angular_velocity_radps": omega_radps},
+                           timestamp=timestamp)
+
+    def control_mode_command(self, mode: int = MODE_CAN, *, timestamp: float = 0.0) -> can.Message:
+        return self.encode(CONTROL_MODE_COMMAND, {"control_mode": mode}, timestamp=timestamp)
+
+    def error_clear_command(self, code: int = 0, *, timestamp: float = 0.0) -> can.Message:
+        return self.encode(ERROR_CLEAR_COMMAND, {"error_clear_code": code}, timestamp=timestamp)
