@@ -1,0 +1,155 @@
+"""The simulated world: a ground-truth map (ROS map_server YAML + PNG), walls as ``wall_height_m`` high prisms
+standing on a flat floor at z = 0, and the robot's true pose in ``map``.
+
+Every cell that is not free in the truth (occupied, and unknown, which in our maps means "outside the building")
+is wall. The robot's footprint is the exact rectangle of ``runtime.robot.RobotGeometry``; a move whose footprint
+would overlap a wall cell is refused and recorded as a collision (the base stops where it was).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from runtime.mapping.mapio import FREE, MapFile, MapFileError, load_map
+from runtime.robot import RobotGeometry
+
+from .raycast import GridFrame, Raycaster
+
+
+@dataclass(frozen=True)
+class Collision:
+    """A refused move: the pose the base tried to reach at sim time ``t_s``."""
+    t_s: float
+    x_m: float
+    y_m: float
+    yaw_rad: float
+
+
+class PoseHistory:
+    """The true pose over time, kept for the sensors: a spinning lidar fires each beam at its own time, so it asks
+    for the pose at many times within the last step. Linear interpolation (yaw unwrapped); held constant outside
+    the recorded span. Bounded: only the last ``keep`` samples are kept."""
+
+    def __init__(self, t_s: float, pose: tuple[float, float, float], keep: int = 4096) -> None:
+        self._keep = max(2, int(keep))
+        self._t = np.full(self._keep, np.nan)
+        self._xyyaw = np.zeros((self._keep, 3))
+        self._n = 0
+        self.append(t_s, pose)
+
+    def append(self, t_s: float, pose: tuple[float, float, float]) -> None:
+        if self._n and t_s < self._t[self._n - 1]:
+            raise ValueError(f"pose history cannot go back in time ({t_s} < {self._t[self._n - 1]})")
+        if self._n == self._keep:            # drop the older half in one move, so appends stay O(1) amortised
+            half = self._keep // 2
+            self._t[:half] = self._t[self._keep - half:]
+            self._xyyaw[:half] = self._xyyaw[self._keep - half:]
+            self._n = half
+        yaw = float(pose[2])
+        if self._n:                            # store yaw unwrapped so interpolation never spins the long way
+            prev = self._xyyaw[self._n - 1, 2]
+            yaw = prev + math.remainder(yaw - prev, 2.0 * math.pi)
+        self._t[self._n] = t_s
+        self._xyyaw[self._n] = (pose[0], pose[1], yaw)
+        self._n += 1
+
+    @property
+    def last_t_s(self) -> float:
+        return float(self._t[self._n - 1])
+
+    def __call__(self, t_s: np.ndarray) -> np.ndarray:
+        """(N, 3) poses ``x_m, y_m, yaw_rad`` (yaw not wrapped) at the given times."""
+        t = np.asarray(t_s, dtype=np.float64)
+        ts, p = self._t[:self._n], self._xyyaw[:self._n]
+        return np.stack([np.interp(t, ts, p[:, k]) for k in range(3)], axis=-1)
+
+
+class World:
+    """Ground truth for one simulated run."""
+
+    def __init__(self, truth: MapFile, start: tuple[float, float, float] | None = None, wall_height_m: float = 2.0,
+                 robot: RobotGeometry | None = None, t0_s: float = 0.0) -> None:
+        if not wall_height_m > 0:
+            raise ValueError(f"wall_height_m must be > 0 (got {wall_height_m})")
+        if abs(truth.origin[2]) > 1e-9:
+            raise MapFileError(f"{truth.yaml_path}: rotated map origins are not supported")
+        self.truth = truth
+        self.wall_height_m = float(wall_height_m)
+        self.robot = robot or RobotGeometry()
+        # Internal grids are array[iy, ix] with iy growing with y: flip the image rows.
+        blocked = np.flipud(truth.tri != FREE)
+        self.grid = GridFrame(truth.resolution_m, truth.origin[0], truth.origin[1])
+        self.caster = Raycaster(blocked, self.grid)
+        start = start if start is not None else truth.start
+        if start is None:
+            raise MapFileError(f"{truth.yaml_path}: no start pose (add 'start: [x, y, theta]' to the YAML)")
+        self.start = tuple(float(v) for v in start)
+        if self.collides(*self.start):
+            raise MapFileError(f"{truth.yaml_path}: the robot's footprint at the start pose {self.start} overlaps a "
+                               "wall")
+        self.pose = self.start
+        self.history = PoseHistory(t0_s, self.start)
+        self.collisions: list[Collision] = []
+
+    @classmethod
+    def from_yaml(cls, yaml_path: str | Path, **kwargs) -> "World":
+        return cls(load_map(yaml_path), **kwargs)
+
+    @property
+    def blocked(self) -> np.ndarray:
+        """bool[iy, ix] (iy grows with y): where walls stand."""
+        return self.caster.blocked
+
+    def free_at(self, x_m: float, y_m: float) -> bool:
+        iy, ix = self._cell(x_m, y_m)
+        h, w = self.blocked.shape
+        return 0 <= iy < h and 0 <= ix < w and not self.blocked[iy, ix]
+
+    def _cell(self, x_m: float, y_m: float) -> tuple[int, int]:
+        g = self.grid
+        return (int(math.floor((y_m - g.origin_y_m) / g.resolution_m)),
+                int(math.floor((x_m - g.origin_x_m) / g.resolution_m)))
+
+    def collides(self, x_m: float, y_m: float, yaw_rad: float) -> bool:
+        """Whether the footprint rectangle at this pose overlaps any wall cell (or leaves the map). Exact:
+        a separating-axis test of the rectangle against every wall cell near it."""
+        g, res = self.grid, self.grid.resolution_m
+        h, w = self.blocked.shape
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        half_l, half_w, half_c = 0.5 * self.robot.length_m, 0.5 * self.robot.width_m, 0.5 * res
+        corner_dx = half_l * abs(c) + half_w * abs(s)           # the rectangle's axis-aligned half extents
+        corner_dy = half_l * abs(s) + half_w * abs(c)
+        ix0 = math.floor((x_m - corner_dx - g.origin_x_m) / res)
+        iy0 = math.floor((y_m - corner_dy - g.origin_y_m) / res)
+        ix1 = math.floor((x_m + corner_dx - g.origin_x_m) / res)
+        iy1 = math.floor((y_m + corner_dy - g.origin_y_m) / res)
+        if ix0 < 0 or iy0 < 0 or ix1 >= w or iy1 >= h:
+            return True                       # the map's edge is as good as a wall: nothing is known beyond
+        iy, ix = np.nonzero(self.blocked[iy0:iy1 + 1, ix0:ix1 + 1])
+        if iy.size == 0:
+            return False
+        # Wall-cell centres relative to the robot's centre (map axes).
+        cx = g.origin_x_m + (ix + ix0 + 0.5) * res - x_m
+        cy = g.origin_y_m + (iy + iy0 + 0.5) * res - y_m
+        # Axes of the rectangle: project the cell (a square of half-size half_c, axis-aligned in map) onto each.
+        cell_r = half_c * (abs(c) + abs(s))
+        sep_u = np.abs(c * cx + s * cy) > half_l + cell_r
+        sep_v = np.abs(-s * cx + c * cy) > half_w + cell_r
+        # Axes of the cell (map x and y): project the rectangle onto each.
+        sep_x = np.abs(cx) > half_c + corner_dx
+        sep_y = np.abs(cy) > half_c + corner_dy
+        return bool(np.any(~(sep_u | sep_v | sep_x | sep_y)))
+
+    def try_move(self, t_s: float, x_m: float, y_m: float, yaw_rad: float) -> bool:
+        """Move the robot to a new true pose at sim time ``t_s``. A colliding move is refused and recorded: the
+        robot stays where it was (the base stops) and False is returned."""
+        if self.collides(x_m, y_m, yaw_rad):
+            self.collisions.append(Collision(t_s, x_m, y_m, yaw_rad))
+            self.history.append(t_s, self.pose)
+            return False
+        self.pose = (float(x_m), float(y_m), math.remainder(float(yaw_rad), 2.0 * math.pi))
+        self.history.append(t_s, self.pose)
+        return True
