@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -326,3 +327,16 @@ def test_our_decoder_reads_the_dual_layout():
     assert len(cloud) == len(peer)
     np.testing.assert_array_equal(np.bincount(cloud.return_kind, minlength=4),
                                   np.bincount(peer["return_type"], minlength=4))
+
+
+@pytest.mark.parametrize("max_range_m", [4.0, 100.0])
+def test_shared_wedge_casting_equals_casting_every_beam(max_range_m):
+    """The level-mount kernel casts two beams per firing and fills the 14 between them; on a cluttered real map it
+    must give what casting every beam gives (the general path, taken for any tilt, however small)."""
+    world = World.from_yaml(Path(__file__).resolve().parents[1] / "drivers/sim/maps/dm_train_img_1605_c10.yaml")
+    rm = RangeModel(max_range_m=max_range_m, noise_std_m=0.0)
+    fast = sensor(world, range=rm).generate(151, world.start)
+    exact = sensor(world, range=rm, mount=MountConfig(pitch_rad=1e-12)).generate(151, world.start)
+    np.testing.assert_array_equal(fast.surface, exact.surface)
+    np.testing.assert_array_equal(fast.data, exact.data)
+    assert (fast.surface == SURFACE_WALL).mean() > 0.5
