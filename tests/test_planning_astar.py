@@ -4,11 +4,11 @@ from __future__ import annotations
 import heapq
 import math
 
-import cv2
 import numpy as np
 import pytest
 
 from runtime.config import ConfigError, from_dict
+from runtime.mapping.layers import snapshot_from_tri
 from runtime.mapping.snapshot import FREE, OCCUPIED, UNKNOWN, GridGeometry, MapSnapshot
 from runtime.planning import (AStarPlanner, GoalOccupied, NoPathFound, PlannerConfig, PlannerTimedOut,
                               StartOccupied, cost_lut, plan)
@@ -17,17 +17,10 @@ from runtime.planning import kernels
 RES = 0.05
 
 
-def make_snapshot(tri: np.ndarray, res: float = RES, lethal_m: float = 0.31, ramp_m: float = 0.42,
-                  stamp_s: float = 3.0) -> MapSnapshot:
-    """The map stage's layers, built the way its contract says (distance to OCCUPIED, ramp, 254/255)."""
-    dist = cv2.distanceTransform((tri != OCCUPIED).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * res
-    lethal = dist <= lethal_m
-    cost = np.clip(np.rint((ramp_m - dist) * 252 / (ramp_m - lethal_m)), 0, 252).astype(np.uint8)
-    cost[tri == UNKNOWN] = 255
-    cost[lethal] = 254
+def make_snapshot(tri: np.ndarray, res: float = RES, stamp_s: float = 3.0) -> MapSnapshot:
+    """The map stage's own layers (inflation by 0.29 + 0.02 m, ramp to 0.42 m, 254/255 codes)."""
     geo = GridGeometry(res, 0.0, 0.0, *tri.shape)
-    zeros = np.zeros(tri.shape, np.float32)
-    return MapSnapshot(stamp_s, geo, tri, zeros, lethal, cost, zeros, (0.0, 0.0), 0.0)
+    return snapshot_from_tri(tri, geo, (0.0, 0.0), 0.0, stamp_s=stamp_s)
 
 
 def raw_snapshot(lethal: np.ndarray, cost: np.ndarray, res: float = RES) -> MapSnapshot:

@@ -1,0 +1,39 @@
+"""Controller settings (TOML table ``[controller]``, one sub-table per critic), validated on construction."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from ..config import positive
+from .critics import (ForwardPreferenceConfig, GoalDistanceConfig, ObstacleClearanceConfig, OscillationConfig,
+                      PathAlignmentConfig)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """DWA: sample (v, omega) in the window reachable within one control period, roll each out at constant
+    velocity for ``horizon_s``, veto the ones whose exact footprint touches an occupied cell, score the rest."""
+    control_period_s: float = 0.05      # 20 Hz: the velocity window is what the accel limits allow in one period
+    horizon_s: float = 1.5              # rollout length; at 1 m/s, 1.5 m of look-ahead for collisions
+    v_samples: int = 11                 # across the window, plus 0 and the current v when inside it
+    omega_samples: int = 21
+    sample_spacing_m: float = 0.0       # max footprint-corner travel between collision samples; 0 = map resolution
+    footprint_padding_m: float = 0.02   # added to each side of the 0.612 x 0.580 m rectangle
+    unknown_is_obstacle: bool = False   # footprint collides with UNKNOWN cells too (and the world beyond the map)
+    in_place_v_mps: float = 0.02        # |v| at or below this with omega != 0 is a rotation in place: allowed only
+                                        # where the circumscribed circle (+ padding) is clear
+    lookahead_m: float = 1.5            # local path length; its end is the goal-distance carrot
+    path_spacing_m: float = 0.05        # the global path is resampled at this spacing for the critics
+    goal_tolerance_m: float = 0.15      # within this of the path's end: goal reached, zero command
+    clearance: ObstacleClearanceConfig = field(default_factory=ObstacleClearanceConfig)
+    path_alignment: PathAlignmentConfig = field(default_factory=PathAlignmentConfig)
+    goal_distance: GoalDistanceConfig = field(default_factory=GoalDistanceConfig)
+    forward_preference: ForwardPreferenceConfig = field(default_factory=ForwardPreferenceConfig)
+    oscillation: OscillationConfig = field(default_factory=OscillationConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("control_period_s", "horizon_s", "lookahead_m", "path_spacing_m", "goal_tolerance_m"):
+            positive(name, getattr(self, name))
+        if self.v_samples < 2 or self.omega_samples < 2:
+            raise ValueError("v_samples and omega_samples must be >= 2")
+        if self.sample_spacing_m < 0 or self.footprint_padding_m < 0 or self.in_place_v_mps < 0:
+            raise ValueError("sample_spacing_m, footprint_padding_m and in_place_v_mps must be >= 0")

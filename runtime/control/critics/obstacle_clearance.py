@@ -1,0 +1,42 @@
+"""Obstacle clearance: prefer trajectories that keep the body away from walls.
+
+Clearance of a pose is its centre-to-obstacle distance minus the footprint's inscribed radius: a cheap,
+direction-blind margin. Collisions themselves are the footprint check's job (exact rectangle); this critic only
+grades the legal ones. A pose costs 1 at zero clearance, falling linearly to 0 at ``comfort_m``; a trajectory costs
+the mean over its poses. The mean, not the minimum: with the minimum, a robot standing before a doorway scores
+better stopped (its clearance now) than creeping through (the doorway's), and DWA stalls there.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...config import positive
+from .base import CriticContext, CriticResult
+
+
+@dataclass(frozen=True)
+class ObstacleClearanceConfig:
+    scale: float = 0.5
+    comfort_m: float = 0.30          # clearance beyond which a trajectory is not penalised
+
+    def __post_init__(self) -> None:
+        positive("comfort_m", self.comfort_m)
+        if self.scale < 0:
+            raise ValueError("scale must be >= 0")
+
+
+class ObstacleClearanceCritic:
+    name = "obstacle_clearance"
+
+    def __init__(self, config: ObstacleClearanceConfig = ObstacleClearanceConfig()) -> None:
+        self.config = config
+        self.scale = config.scale
+
+    def evaluate(self, ctx: CriticContext) -> CriticResult:
+        clearance = ctx.obstacle_dist_m - ctx.robot.inscribed_radius_m
+        return CriticResult(np.clip(1.0 - clearance / self.config.comfort_m, 0.0, 1.0).mean(axis=1))
+
+    def observe(self, chosen_v_mps, chosen_omega_radps, pose, now_s) -> None:
+        pass

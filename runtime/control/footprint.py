@@ -1,0 +1,168 @@
+"""Exact collision of the robot's rectangle against occupied cells, for every pose of every rollout.
+
+What counts as an obstacle: OCCUPIED cells of ``MapSnapshot.tri`` (optionally UNKNOWN ones too), each a
+``res x res`` square. Not the inflated grid: the planner keeps the centre away from walls; here the true shape
+decides, so the robot can rotate alongside a wall or pass a doorway the inflation calls lethal for its centre.
+
+A pose collides when its rectangle (half-extents ``a`` along the heading, ``b`` across, padding included) and a
+cell square overlap or touch; the test is the separating-axis theorem on the four axes (grid x/y, robot
+forward/left), exact in floating point. To keep one DWA cycle within milliseconds, a numba kernel first looks up the
+distance transform at the pose: a pose far from every obstacle (> circumscribed radius + one cell diagonal) is
+clear, one whose nearest obstacle centre lies inside the inscribed circle collides, and only the band in between
+runs the exact test over the cells under the rectangle's bounding box. A rollout stops at its first collision.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numba
+import numpy as np
+
+from ..mapping.snapshot import OCCUPIED, UNKNOWN, MapSnapshot
+
+FAR_M = 1.0e6            # distance reported where the window holds no obstacle at all
+
+
+@dataclass(frozen=True)
+class ObstacleWindow:
+    """Occupied cells around the robot, with their distance transform, in one consistent crop.
+
+    ``occ[iy, ix]`` (uint8 0/1) and ``dist_m`` (float32, centre-to-centre distance to the nearest occupied cell)
+    cover x in [origin_x_m, origin_x_m + width*res), the same for y; cells outside the map count as free (or as
+    occupied with ``unknown_is_obstacle``).
+    """
+    occ: np.ndarray
+    dist_m: np.ndarray
+    origin_x_m: float
+    origin_y_m: float
+    resolution_m: float
+
+    @classmethod
+    def around(cls, snapshot: MapSnapshot, x_m: float, y_m: float, radius_m: float,
+               unknown_is_obstacle: bool = False) -> "ObstacleWindow":
+        geo = snapshot.geometry
+        res = geo.resolution_m
+        r = int(math.ceil(radius_m / res)) + 1
+        cy, cx = geo.cell_of(x_m, y_m)
+        y0, x0 = cy - r, cx - r
+        size = 2 * r + 1
+        occ = np.full((size, size), 1 if unknown_is_obstacle else 0, dtype=np.uint8)
+        sy0, sy1 = max(y0, 0), min(y0 + size, geo.height)
+        sx0, sx1 = max(x0, 0), min(x0 + size, geo.width)
+        if sy0 < sy1 and sx0 < sx1:
+            tri = snapshot.tri[sy0:sy1, sx0:sx1]
+            blocked = (tri == OCCUPIED) | (tri == UNKNOWN) if unknown_is_obstacle else tri == OCCUPIED
+            occ[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] = blocked
+        if occ.any():
+            dist = cv2.distanceTransform(1 - occ, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * np.float32(res)
+        else:
+            dist = np.full(occ.shape, FAR_M, dtype=np.float32)
+        return cls(occ=occ, dist_m=dist, origin_x_m=geo.origin_x_m + x0 * res,
+                   origin_y_m=geo.origin_y_m + y0 * res, resolution_m=res)
+
+    def circle_clear(self, x_m: float, y_m: float, radius_m: float) -> bool:
+        """True if no occupied square comes within ``radius_m`` of the point (exact point-to-square distance)."""
+        res = self.resolution_m
+        px = (x_m - self.origin_x_m) / res
+        py = (y_m - self.origin_y_m) / res
+        r = int(math.ceil(radius_m / res)) + 1
+        h, w = self.occ.shape
+        y0, y1 = max(int(py) - r, 0), min(int(py) + r + 1, h)
+        x0, x1 = max(int(px) - r, 0), min(int(px) + r + 1, w)
+        iy, ix = np.nonzero(self.occ[y0:y1, x0:x1])
+        if iy.size == 0:
+            return True
+        dx = np.maximum(np.abs(x0 + ix + 0.5 - px) - 0.5, 0.0)
+        dy = np.maximum(np.abs(y0 + iy + 0.5 - py) - 0.5, 0.0)
+        return bool(np.hypot(dx, dy).min() * res > radius_m)
+
+
+@numba.njit(inline="always")
+def _pose_hits(occ, ox, oy, res, px, py, c, s, a, b):  # pragma: no cover - compiled
+    """Exact SAT test of one rectangle pose against every occupied cell under its bounding box."""
+    h = 0.5 * res
+    ac, as_ = abs(c), abs(s)
+    ex = a * ac + b * as_                  # rectangle's half-extent along grid x
+    ey = a * as_ + b * ac                  # ... and grid y
+    eu = a + h * (ac + as_)                # cell's extent projected on the robot's axes, plus the rectangle's
+    ev = b + h * (ac + as_)
+    x0 = int(math.floor((px - ex - h - ox) / res))
+    x1 = int(math.floor((px + ex + h - ox) / res))
+    y0 = int(math.floor((py - ey - h - oy) / res))
+    y1 = int(math.floor((py + ey + h - oy) / res))
+    hh, ww = occ.shape
+    if x0 < 0 or y0 < 0 or x1 >= ww or y1 >= hh:
+        return True                        # beyond the window: never happens with a well-sized window; be safe
+    for iy in range(y0, y1 + 1):
+        dy = oy + (iy + 0.5) * res - py
+        if abs(dy) > h + ey:
+            continue
+        for ix in range(x0, x1 + 1):
+            if occ[iy, ix] == 0:
+                continue
+            dx = ox + (ix + 0.5) * res - px
+            if abs(dx) > h + ex:
+                continue
+            if abs(dx * c + dy * s) > eu:
+                continue
+            if abs(-dx * s + dy * c) > ev:
+                continue
+            return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
+def first_collisions(xs, ys, yaws, occ, dist_m, ox, oy, res, a, b, first_hit,
+                     pose_dist):  # pragma: no cover - compiled
+    """For each rollout k: ``first_hit[k]`` = index of its first colliding pose (-1 if none) and
+    ``pose_dist[k, t]`` = the obstacle distance at pose t's centre (cell lookup; 0 from the first collision on)."""
+    k_n, t_n = xs.shape
+    hh, ww = occ.shape
+    half_diag = res * math.sqrt(0.5)
+    far = math.sqrt(a * a + b * b) + 2.0 * half_diag       # beyond this, no cell can touch the rectangle
+    near = min(a, b) - half_diag                            # within this, an obstacle centre is inside it
+    for k in range(k_n):
+        first_hit[k] = -1
+        for t in range(t_n):
+            pose_dist[k, t] = 0.0
+            px = xs[k, t]
+            py = ys[k, t]
+            ix = int(math.floor((px - ox) / res))
+            iy = int(math.floor((py - oy) / res))
+            if ix < 0 or iy < 0 or ix >= ww or iy >= hh:
+                first_hit[k] = t
+                break
+            d = dist_m[iy, ix]
+            pose_dist[k, t] = d
+            if d > far:
+                continue
+            if d < near or _pose_hits(occ, ox, oy, res, px, py, math.cos(yaws[k, t]), math.sin(yaws[k, t]), a, b):
+                first_hit[k] = t
+                pose_dist[k, t] = 0.0
+                break
+
+
+def check_rollouts(window: ObstacleWindow, xs: np.ndarray, ys: np.ndarray, yaws: np.ndarray, half_length_m: float,
+                   half_width_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(first_hit (K,) int64, per-pose centre obstacle distance (K, T) float64) for rollouts shaped (K, T)."""
+    k = xs.shape[0]
+    first_hit = np.empty(k, dtype=np.int64)
+    pose_dist = np.zeros(xs.shape, dtype=np.float64)
+    first_collisions(np.ascontiguousarray(xs), np.ascontiguousarray(ys), np.ascontiguousarray(yaws), window.occ,
+                     window.dist_m, window.origin_x_m, window.origin_y_m, window.resolution_m, half_length_m,
+                     half_width_m, first_hit, pose_dist)
+    return first_hit, pose_dist
+
+
+def pose_collides(window: ObstacleWindow, x_m: float, y_m: float, yaw_rad: float, half_length_m: float,
+                  half_width_m: float) -> bool:
+    """The exact test for one pose (no distance shortcut)."""
+    return bool(_pose_hits_py(window.occ, window.origin_x_m, window.origin_y_m, window.resolution_m, x_m, y_m,
+                              math.cos(yaw_rad), math.sin(yaw_rad), half_length_m, half_width_m))
+
+
+@numba.njit(cache=True)
+def _pose_hits_py(occ, ox, oy, res, px, py, c, s, a, b):  # pragma: no cover - compiled
+    return _pose_hits(occ, ox, oy, res, px, py, c, s, a, b)

@@ -1,0 +1,152 @@
+"""The exact rectangle check against occupied cells, compared with independent geometry."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from runtime.control.footprint import ObstacleWindow, check_rollouts, pose_collides
+from runtime.mapping.snapshot import FREE, OCCUPIED, UNKNOWN, GridGeometry, MapSnapshot
+
+RES = 0.05
+A, B = 0.306, 0.290          # Scout-Mini half-extents
+
+
+def snapshot_of(tri: np.ndarray, origin=(0.0, 0.0)) -> MapSnapshot:
+    geo = GridGeometry(RES, origin[0], origin[1], *tri.shape)
+    z = np.zeros(tri.shape, np.float32)
+    return MapSnapshot(0.0, geo, tri, z, np.zeros(tri.shape, bool), np.zeros(tri.shape, np.uint8), z, (0, 0), 0)
+
+
+def rect_corners(x, y, yaw, a=A, b=B):
+    c, s = math.cos(yaw), math.sin(yaw)
+    local = [(a, b), (-a, b), (-a, -b), (a, -b)]
+    return [(x + c * u - s * v, y + s * u + c * v) for u, v in local]
+
+
+def clip_area(square, rect):
+    """Area of square ∩ convex polygon rect (CCW), by Sutherland-Hodgman: an independent exact test."""
+    poly = list(square)
+    for i in range(4):
+        (x1, y1), (x2, y2) = rect[i], rect[(i + 1) % 4]
+
+        def side(p):
+            return (x2 - x1) * (p[1] - y1) - (y2 - y1) * (p[0] - x1)
+
+        def inside(p):
+            return side(p) >= 0
+
+        def cross(p, q):
+            u = side(p) / (side(p) - side(q))
+            return (p[0] + u * (q[0] - p[0]), p[1] + u * (q[1] - p[1]))
+
+        out = []
+        for j in range(len(poly)):
+            p, q = poly[j], poly[(j + 1) % len(poly)]
+            if inside(q):
+                if not inside(p):
+                    out.append(cross(p, q))
+                out.append(q)
+            elif inside(p):
+                out.append(cross(p, q))
+        poly = out
+        if not poly:
+            return 0.0
+    return 0.5 * abs(sum(poly[k][0] * poly[(k + 1) % len(poly)][1] - poly[(k + 1) % len(poly)][0] * poly[k][1]
+                         for k in range(len(poly))))
+
+
+def test_sat_matches_polygon_clipping_for_random_pose_cell_pairs():
+    rng = np.random.default_rng(11)
+    tri = np.full((40, 40), FREE, np.uint8)
+    disagreements = hits = 0
+    for _ in range(1500):
+        iy, ix = rng.integers(10, 30, size=2)
+        tri[:] = FREE
+        tri[iy, ix] = OCCUPIED
+        cx, cy = (ix + 0.5) * RES, (iy + 0.5) * RES
+        x, y = cx + rng.uniform(-0.5, 0.5), cy + rng.uniform(-0.5, 0.5)
+        yaw = rng.uniform(-math.pi, math.pi)
+        window = ObstacleWindow.around(snapshot_of(tri), x, y, 0.6)
+        h = RES / 2
+        square = [(cx - h, cy - h), (cx + h, cy - h), (cx + h, cy + h), (cx - h, cy + h)]
+        area = clip_area(square, rect_corners(x, y, yaw))
+        if 0.0 < area < 1e-9:            # grazing contact: either answer is within float noise
+            continue
+        got = pose_collides(window, x, y, yaw, A, B)
+        hits += got
+        disagreements += got != (area > 0.0)
+    assert disagreements == 0
+    assert 150 < hits < 1350             # both outcomes well represented
+
+
+def first_hit_brute(window, xs, ys, yaws):
+    out = []
+    for k in range(xs.shape[0]):
+        hit = -1
+        for t in range(xs.shape[1]):
+            if pose_collides(window, xs[k, t], ys[k, t], yaws[k, t], A, B):
+                hit = t
+                break
+        out.append(hit)
+    return np.array(out)
+
+
+def test_distance_shortcuts_never_change_the_answer():
+    rng = np.random.default_rng(5)
+    tri = np.full((80, 80), FREE, np.uint8)
+    tri[rng.random(tri.shape) < 0.01] = OCCUPIED
+    tri[20:60, 50] = OCCUPIED
+    tri[30:50, 30:50] = FREE                 # the rollouts start in a clear patch
+    window = ObstacleWindow.around(snapshot_of(tri), 2.0, 2.0, 1.9)
+    k, t = 60, 30
+    xs = 2.0 + np.cumsum(rng.uniform(-0.05, 0.05, (k, t)), axis=1)
+    ys = 2.0 + np.cumsum(rng.uniform(-0.05, 0.05, (k, t)), axis=1)
+    yaws = rng.uniform(-math.pi, math.pi, (k, t))
+    first_hit, dist = check_rollouts(window, xs, ys, yaws, A, B)
+    assert np.array_equal(first_hit, first_hit_brute(window, xs, ys, yaws))
+    assert (first_hit >= 0).any() and (first_hit < 0).any()
+    # distances are the cell's distance transform up to the first hit, 0 from there on
+    k0 = int(np.argmax(first_hit >= 0))
+    assert np.all(dist[k0, first_hit[k0]:] == 0.0)
+
+
+def test_rectangle_not_circle_rotation_matters():
+    tri = np.full((40, 40), FREE, np.uint8)
+    tri[20, 27] = OCCUPIED                     # cell centre 0.35 m ahead of (1.025, 1.025)
+    window = ObstacleWindow.around(snapshot_of(tri), 1.0, 1.0, 0.9)
+    x, y = 1.025, 1.025
+    assert pose_collides(window, x, y, 0.0, A, B) is False          # 0.35 - 0.025 = 0.325 > 0.306
+    assert pose_collides(window, x, y, math.pi / 4, A, B) is True   # the corner sweeps over it
+    assert window.circle_clear(x, y, 0.30) and not window.circle_clear(x, y, 0.42)
+
+
+def test_unknown_counts_only_when_asked_and_outside_map_follows():
+    tri = np.full((30, 30), FREE, np.uint8)
+    tri[15, 20] = UNKNOWN
+    snap = snapshot_of(tri)
+    assert not pose_collides(ObstacleWindow.around(snap, 0.775, 0.775, 0.8), 0.775, 0.775, 0.0, A, B)
+    strict = ObstacleWindow.around(snap, 0.775, 0.775, 0.8, unknown_is_obstacle=True)
+    assert pose_collides(strict, 0.775, 0.775, 0.0, A, B)
+    # near the map's edge: beyond it is free by default, an obstacle when unknown is
+    assert not pose_collides(ObstacleWindow.around(snap, 0.2, 0.8, 0.8), 0.2, 0.8, 0.0, A, B)
+    assert pose_collides(ObstacleWindow.around(snap, 0.2, 0.8, 0.8, unknown_is_obstacle=True), 0.2, 0.8, 0.0, A, B)
+
+
+def test_window_without_obstacles_reports_far():
+    tri = np.full((30, 30), FREE, np.uint8)
+    window = ObstacleWindow.around(snapshot_of(tri, origin=(-0.75, -0.75)), 0.0, 0.0, 0.6)
+    assert window.dist_m.min() > 100.0
+    xs = np.zeros((2, 3))
+    first_hit, dist = check_rollouts(window, xs, xs, xs, A, B)
+    assert np.all(first_hit == -1) and dist.min() > 100.0
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.3, math.pi / 2, 2.5])
+def test_pose_beyond_window_is_a_collision(yaw):
+    tri = np.full((30, 30), FREE, np.uint8)
+    window = ObstacleWindow.around(snapshot_of(tri), 0.75, 0.75, 0.2)
+    xs = np.full((1, 1), 3.0)
+    first_hit, _ = check_rollouts(window, xs, xs, np.full((1, 1), yaw), A, B)
+    assert first_hit[0] == 0
