@@ -114,4 +114,6 @@ def _one_line(exc: BaseException) -> str:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m runtime.cli`: run the imported module's main, whose CliError is the one commands raise
+    from runtime.cli import main as _main
+    sys.exit(_main())
