@@ -116,6 +116,7 @@ def test_azimuth_sequence_follows_600_rpm(two_revolutions):
 
 def test_timestamps_and_packet_rate(room):
     sim = sensor(room)
+    sim.warm_up()                               # compiles; emits nothing
     batch = sim.packets_until(1.0, POSE)
     assert len(batch) == 753                    # 1 s / 1327.104 us = 753.5 packets
     assert sensor(room, **return_mode_dual()).packets_until(1.0, POSE).data.shape[0] == 1507

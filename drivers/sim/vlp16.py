@@ -11,6 +11,10 @@ Each firing sequence uses the robot's true pose at its own time (``pose_at``), s
 a real spinning sensor does. Each beam is cast into the world: walls (``wall_height_m`` high) and the floor answer;
 nothing stands above the walls. The shared ``RangeModel`` adds noise, the effective-range window and dropouts; a
 beam without a return carries distance 0.
+
+Use: each sim step, move the robot first (``world.try_move(t, ...)``), then take ``packets_until(t,
+world.history)``: every packet sent by ``t`` comes out once, with the poses of the step just simulated. The first
+call compiles the numba kernels (cached on disk afterwards); ``warm_up()`` does that at start-up.
 """
 from __future__ import annotations
 
@@ -105,6 +109,11 @@ class SimVlp16:
     def from_world(cls, world, config: SimSensorConfig, rng: np.random.Generator, **kwargs) -> "SimVlp16":
         """The sensor on ``world``'s robot (walls of the world's height)."""
         return cls(world.caster, world.wall_height_m, config, rng, **kwargs)
+
+    def warm_up(self) -> None:
+        """Compile the casting kernels now (a fraction of a second, or a cache load) without touching the
+        stream or the random generator."""
+        self._cast(np.zeros((1, 1, 3)), np.zeros((1, 1, LASERS)))
 
     @property
     def packets_per_s(self) -> float:
