@@ -161,20 +161,32 @@ class RangeModel:
     def measure(self, true_m: np.ndarray, rng: np.random.Generator) -> "RangeReading":
         """Noisy readings of true distances (inf = no hit). The noise and dropout draws are made for every ray,
         hit or not, in array order, so a seed reproduces a scan whatever the scene."""
-        true_m = np.asarray(true_m, dtype=np.float64)
+        true_m = np.ascontiguousarray(true_m, dtype=np.float64)
         # float32 draws: half the cost, and 7 significant digits are plenty for a centimetre-scale noise.
-        noise = (rng.standard_normal(true_m.shape, dtype=np.float32) * np.float32(self.noise_std_m)
-                 if self.noise_std_m > 0 else 0.0)
-        dropped = rng.random(true_m.shape) < self.dropout_prob if self.dropout_prob > 0 else None
-        with np.errstate(invalid="ignore"):
-            reading = true_m + noise
-        status = np.full(true_m.shape, HIT, dtype=np.uint8)
-        status[~(reading <= self.max_range_m)] = NO_RETURN_FAR      # also catches inf (no hit)
-        status[reading < self.min_range_m] = NO_RETURN_NEAR
-        if dropped is not None:
-            status[dropped] = DROPOUT
-        ranges = np.where(status == HIT, reading, np.nan)
+        noise = (rng.standard_normal(true_m.shape, dtype=np.float32) if self.noise_std_m > 0
+                 else np.zeros(true_m.shape, dtype=np.float32))
+        dropped = (rng.random(true_m.shape, dtype=np.float32) < self.dropout_prob if self.dropout_prob > 0
+                   else np.zeros(true_m.shape, dtype=np.bool_))
+        ranges = np.empty(true_m.shape, dtype=np.float64)
+        status = np.empty(true_m.shape, dtype=np.uint8)
+        _measure_kernel(true_m.ravel(), noise.ravel(), dropped.ravel(), float(self.noise_std_m),
+                        float(self.min_range_m), float(self.max_range_m), ranges.reshape(-1), status.reshape(-1))
         return RangeReading(ranges_m=ranges, status=status)
+
+
+@numba.njit(cache=True, nogil=True)
+def _measure_kernel(true_m, noise, dropped, sigma, lo, hi, ranges, status):  # pragma: no cover - compiled
+    for k in range(true_m.shape[0]):
+        r = true_m[k] + sigma * noise[k]
+        if dropped[k]:
+            status[k] = DROPOUT
+        elif r < lo:
+            status[k] = NO_RETURN_NEAR
+        elif r <= hi:
+            status[k] = HIT
+        else:
+            status[k] = NO_RETURN_FAR          # also inf (no hit)
+        ranges[k] = r if status[k] == HIT else math.nan
 
 
 @dataclass(frozen=True)
