@@ -104,3 +104,17 @@ def test_calibration_recovers_the_track_width():
         calibrate_track_width(samples, -2 * 2 * math.pi)
     with pytest.raises(ValueError, match="at least 2"):
         calibrate_track_width(samples[:1], 1.0)
+
+
+def test_distance_ignores_counter_rounding_in_a_spin():
+    """A spin in place with mm counters: the centre's half-mm jitter is not distance."""
+    odo = WheelOdometry(B)
+    left = right = 0.0
+    for k in range(500):
+        left -= 0.0137
+        right += 0.0137
+        odo.update(k * 0.02, math.floor(left * 1000) / 1000, math.floor(right * 1000) / 1000)
+    assert odo.distance_m < 0.002
+    odo2 = feed(WheelOdometry(B), [(k * 0.02, 0.0103 * k, 0.0103 * k) for k in range(100)]
+                + [(2.0 + k * 0.02, 1.0197 - 0.0051 * k, 1.0197 - 0.0051 * k) for k in range(1, 50)])
+    assert odo2.distance_m == pytest.approx(1.0197 + 0.0051 * 49, abs=3.1e-3)   # one reversal: <= 2 deadbands lost

@@ -93,11 +93,11 @@ def _read_candump(p: Path, kind: str) -> Iterator[LogItem]:
                 for msg in reader:
                     yield msg
                 return
+            except UnicodeDecodeError:          # (a ValueError too: catch it first)
+                raise LogError(f"{p}: not a text candump log (binary data at line {lines.number + 1})") from None
             except (ValueError, IndexError, TypeError) as exc:   # python-can's parse of one bad line
                 text = lines.current.strip()
                 yield LogProblem(lines.number, text[:80], f"not a candump -l line ({type(exc).__name__})")
-            except UnicodeDecodeError:
-                raise LogError(f"{p}: not a text candump log (binary data at line {lines.number + 1})") from None
             except (OSError, EOFError) as exc:
                 raise LogError(f"{p}: cannot read ({exc})") from None
     finally:

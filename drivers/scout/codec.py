@@ -7,6 +7,7 @@ supported" instead of being misdecoded (V1 reuses 0x211 for something else, so o
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -76,11 +77,17 @@ def fault_flags(fault_code: int) -> dict[str, bool]:
             "rc_signal_loss": bool(both & 0x04)}
 
 
+@functools.lru_cache(maxsize=4)
+def _load_dbc(path: str) -> cantools.database.Database:
+    """Parsed once per process (5 ms each); treated as read-only."""
+    return cantools.database.load_file(path, strict=True)
+
+
 class ScoutCodec:
     """Encode/decode through the DBC. One instance per stream: it remembers whether a V1 base was seen."""
 
     def __init__(self, dbc_path: Path = DBC_PATH) -> None:
-        self.db = cantools.database.load_file(str(dbc_path), strict=True)
+        self.db = _load_dbc(str(dbc_path))
         self._by_id = {m.frame_id: m for m in self.db.messages}
         self.v1_seen = False
 

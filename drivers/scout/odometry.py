@@ -59,6 +59,32 @@ class CounterTracker:
         return dl, dr
 
 
+class TravelCounter:
+    """Distance travelled (sum of |ds|) along a 1-D path that is only known to whole mm.
+
+    Summing |ds| frame by frame would also sum the counters' rounding: in a spin in place (dL = -dR) the centre
+    jitters by half a millimetre every frame, which adds up to centimetres that were never driven. A play
+    operator with ``deadband_m`` (1.5 quanta) removes that jitter; what it holds back is added in ``total_m``, so
+    monotonic motion is counted exactly and each reversal of direction loses at most twice the deadband.
+    """
+
+    def __init__(self, deadband_m: float = 0.0015) -> None:
+        self.deadband_m = deadband_m
+        self._s = self._y = 0.0
+        self._variation = 0.0
+
+    def add(self, ds: float) -> None:
+        self._s += ds
+        h = self.deadband_m
+        y = min(max(self._y, self._s - h), self._s + h)
+        self._variation += abs(y - self._y)
+        self._y = y
+
+    @property
+    def total_m(self) -> float:
+        return self._variation + abs(self._s - self._y)
+
+
 @dataclass(frozen=True)
 class OdometryUpdate:
     pose: Pose2D
@@ -73,13 +99,18 @@ class WheelOdometry:
         self._counters = CounterTracker(max_speed_mps)
         self.x_m = self.y_m = 0.0
         self.yaw_total_rad = 0.0     # unwrapped
-        self.distance_m = 0.0        # sum of |ds| of the centre
+        self._travel = TravelCounter()
         self.frames = 0
         self.stamp_s = math.nan
 
     @property
     def resets(self) -> int:
         return self._counters.resets
+
+    @property
+    def distance_m(self) -> float:
+        """Sum of |ds| of the centre (rounding jitter of the mm counters removed, see TravelCounter)."""
+        return self._travel.total_m
 
     @property
     def pose(self) -> Pose2D:
@@ -97,7 +128,7 @@ class WheelOdometry:
             dyaw = (dr - dl) / self.track_width_m
             self.x_m, self.y_m = _arc(self.x_m, self.y_m, self.yaw_total_rad, ds, dyaw)
             self.yaw_total_rad += dyaw
-            self.distance_m += abs(ds)
+            self._travel.add(ds)
         return OdometryUpdate(self.pose, reset=had_reference and self._counters.resets > resets_before)
 
 

@@ -239,13 +239,13 @@ class ScoutDriverStage:
         old_mode = old.control_mode if old else None
         if new.control_mode != old_mode:
             name = _MODE_NAMES.get(new.control_mode, str(new.control_mode))
+            if old_mode == c.MODE_RC:
+                ev.append(self._event(t, "rc_released", f"remote control released; base in {name} mode", Severity.INFO))
             if new.control_mode == c.MODE_CAN:
                 ev.append(self._event(t, "can_mode", "CAN command mode confirmed", Severity.INFO))
                 self._mode_attempt_since, self._mode_timeout_reported = None, False
             elif new.control_mode == c.MODE_RC:
                 ev.append(self._event(t, "rc_takeover", "remote control has taken over; holding zero"))
-            elif old_mode == c.MODE_RC:
-                ev.append(self._event(t, "rc_released", f"remote control released; base in {name} mode", Severity.INFO))
             elif old_mode == c.MODE_CAN:
                 ev.append(self._event(t, "mode_lost", f"base left CAN mode for {name}"))
             self._next_mode_s = min(self._next_mode_s, t)    # re-enter at once if needed

@@ -106,6 +106,11 @@ class SimulatedScoutBase:
         return (0.0, 0.0) if self.blocked else (v, (1.0 - self.config.slip) * w)
 
     @property
+    def last_command(self) -> tuple[float, float]:
+        """The last (v, omega) accepted from a 0x111."""
+        return self._cmd
+
+    @property
     def control_mode(self) -> int:
         return c.MODE_RC if self.rc_active else self.mode
 

@@ -159,6 +159,8 @@ def _odometry(args) -> int:
         last = item.timestamp
         stage.receive([(item.timestamp, item)])
     odo, motion = stage.odometry, stage.motion_odometry
+    if first is None and bad_lines:
+        raise CliError(f"{args.log}: no readable frames ({bad_lines} malformed lines)")
     if odo.frames == 0:
         raise CliError(f"{args.log}: no 0x{ODOMETRY:03X} odometry frames")
     pose = odo.pose
