@@ -1,7 +1,7 @@
 """Path alignment: stay on the planned path and face along it.
 
 Two terms, both against the local path (the stretch ahead of the robot): the mean distance from the rollout's
-sample points (``samples`` of them, evenly spaced in time) to the nearest path point, over ``distance_norm_m``; and
+sample points (``samples`` of them, evenly spaced in time) to the path polyline, over ``distance_norm_m``; and
 the angle between the rollout's final heading and the direction from its end to a pursuit point, the path point
 ``heading_lookahead_m`` beyond the one nearest that end, over pi, weighted by ``heading_weight``. The heading term
 is what turns a robot that faces away from its path, where every position-based cost is blind to rotation in place.
@@ -37,6 +37,20 @@ class PathAlignmentConfig:
             raise ValueError("scale and heading_weight must be >= 0")
 
 
+def _segment_d2(px: np.ndarray, py: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Squared distance from points (..., 1) to each segment of the polyline ``pts`` (M, 2) -> (..., M-1); a
+    single point counts as a zero-length segment. Segments, not the resampled points: distances to points alone
+    carry up to half a spacing of quantisation noise, enough to tip the choice between two straight speeds."""
+    a = pts[:-1] if len(pts) > 1 else pts
+    b = pts[1:] if len(pts) > 1 else pts
+    ex, ey = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    len2 = np.maximum(ex * ex + ey * ey, 1e-18)
+    t = np.clip(((px - a[:, 0]) * ex + (py - a[:, 1]) * ey) / len2, 0.0, 1.0)
+    qx = a[:, 0] + t * ex - px
+    qy = a[:, 1] + t * ey - py
+    return qx * qx + qy * qy
+
+
 class PathAlignmentCritic:
     name = "path_alignment"
 
@@ -49,12 +63,13 @@ class PathAlignmentCritic:
         t_n = r.t_s.shape[0]
         idx = np.unique(np.linspace(0, t_n - 1, self.config.samples).round().astype(np.int64))
         pts = ctx.local_path.points                                   # (M, 2)
-        dx = r.x_m[:, idx, None] - pts[None, None, :, 0]              # (K, S, M)
-        dy = r.y_m[:, idx, None] - pts[None, None, :, 1]
-        d2 = dx * dx + dy * dy
-        dist = np.sqrt(d2.min(axis=2)).mean(axis=1)
+        px = r.x_m[:, idx, None]                                      # (K, S, 1)
+        py = r.y_m[:, idx, None]
+        dist = np.sqrt(_segment_d2(px, py, pts).min(axis=2)).mean(axis=1)
+        dx = r.x_m[:, -1, None] - pts[None, :, 0]                     # (K, M) rollout ends to path points
+        dy = r.y_m[:, -1, None] - pts[None, :, 1]
         ahead = int(np.ceil(self.config.heading_lookahead_m / ctx.local_path.spacing_m))
-        pursuit = pts[np.minimum(d2[:, -1, :].argmin(axis=1) + ahead, len(pts) - 1)]        # (K, 2)
+        pursuit = pts[np.minimum((dx * dx + dy * dy).argmin(axis=1) + ahead, len(pts) - 1)]   # (K, 2)
         to_x = pursuit[:, 0] - r.x_m[:, -1]
         to_y = pursuit[:, 1] - r.y_m[:, -1]
         heading_err = np.abs(wrap_angle(r.yaw_rad[:, -1] - np.arctan2(to_y, to_x)))
