@@ -77,12 +77,14 @@ def test_decode_prints_si_json_lines_and_counts(tmp_path):
     cmd = by(0x111)[0]
     assert (cmd["dir"], cmd["linear_velocity_mps"], cmd["angular_velocity_radps"]) == ("tx", 0.3, -0.1)
     odo = [r for r in by(0x311) if "error" not in r]
-    assert odo[0]["left_odometer_m"] == pytest.approx(123.456) and odo[100]["right_odometer_m"] == pytest.approx(124.456)
+    assert odo[0]["left_odometer_m"] == pytest.approx(123.456)
+    assert odo[100]["right_odometer_m"] == pytest.approx(124.456)
     st = by(0x211)[0]
     assert (st["vehicle_state"], st["control_mode"], st["fault_code"]) == (0, 1, 0)
     assert st["battery_voltage_v"] == pytest.approx(25.4)
     errors = [r for r in rows if "error" in r]
-    assert {(r["id"], r["error"].split()[0]) for r in errors} == {(0x7FF, "unknown"), (0x221, "wrong"), (0x311, "wrong")}
+    assert {(r["id"], r["error"].split()[0]) for r in errors} == \
+        {(0x7FF, "unknown"), (0x221, "wrong"), (0x311, "wrong")}
     assert all(set(r) >= {"t", "id", "error"} for r in errors)
     assert len(rows) == 101 * 3 + 21 + 3
     summary = p.stderr.strip().splitlines()[-1]

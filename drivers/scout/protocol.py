@@ -20,7 +20,7 @@ from typing import Iterable
 
 import can
 
-from runtime.messages import BaseStatus, BmsState, Event, MotionState, OdometerReading, Severity
+from runtime.messages import BaseStatus, BmsState, Event, MotionState, OdometerReading, Severity, VelocityCommand
 from runtime.robot import RobotGeometry
 
 from . import codec as c
@@ -129,8 +129,8 @@ class ScoutDriverStage:
 
     # --- commands in ----------------------------------------------------------------------------------------
     def set_command(self, v_mps: float, omega_radps: float, now: float) -> list[Event]:
-        """The velocity to hold (body frame, CCW positive). Valid for ``command_timeout_s``."""
-        events = []
+        """The velocity to hold (body frame, CCW positive), valid for ``command_timeout_s``. A non-finite one is
+        refused: the target becomes zero (ramped down) and the refusal is an event."""
         try:
             v, w, clamped = self.gate.clamp(float(v_mps), float(omega_radps))
         except (TypeError, ValueError) as exc:
@@ -141,9 +141,12 @@ class ScoutDriverStage:
         self.stats.commands_clamped += clamped
         self._target = (v, w)
         self._target_stamp_s = now
-        if self._command_stale:
-            self._command_stale = False
-        return events
+        self._command_stale = False
+        return []
+
+    def set_velocity(self, cmd: VelocityCommand) -> list[Event]:
+        """``set_command`` from a VelocityCommand; its stamp is the command's age reference."""
+        return self.set_command(cmd.v_mps, cmd.omega_radps, cmd.stamp_s)
 
     def stop(self, now: float) -> None:
         """Explicit stop: zero goes out on the next tick, without waiting for the slot or the decel limit."""

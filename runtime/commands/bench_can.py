@@ -142,8 +142,8 @@ def _measure(client: _Client, frames: int, warmup: int) -> dict:
     raw_us.sort()
     out = {"frames": frames, "lost": lost}
     for name, xs in (("codec", codec_us), ("raw", raw_us)):
-        out.update({f"{name}_median_us": round(_percentile(xs, 0.5), 1), f"{name}_p99_us": round(_percentile(xs, 0.99), 1),
-                    f"{name}_max_us": round(xs[-1], 1)})
+        out.update({f"{name}_median_us": round(_percentile(xs, 0.5), 1),
+                    f"{name}_p99_us": round(_percentile(xs, 0.99), 1), f"{name}_max_us": round(xs[-1], 1)})
     out["codec_over_raw_median"] = round(out["codec_median_us"] / out["raw_median_us"], 3)
     return out
 
