@@ -2,6 +2,7 @@
 add up, and the numba and numpy decoders agree bit for bit. Fixed example budget, derandomised, for CI."""
 from __future__ import annotations
 
+import struct
 import tempfile
 from functools import lru_cache
 from pathlib import Path
@@ -112,6 +113,40 @@ def record_ends() -> tuple[int, ...]:
         if at <= len(data):
             ends.append(at)
     return tuple(ends)
+
+
+@lru_cache(maxsize=None)
+def pcapng_bytes() -> bytes:
+    """The same records re-framed as pcapng (one interface, nanosecond stamps)."""
+    from tests.test_vlp16_pcap import _pcapng
+    data, at, frames = capture_bytes(), 24, []
+    for end in record_ends():
+        sec, frac = struct.unpack("<II", data[at:at + 8])
+        frames.append(((sec * 1_000_000 + frac) * 1000, data[at + 16:end]))
+        at = end
+    return _pcapng(frames, link=1)
+
+
+@FUZZ
+@given(cut=st.integers(0, 60 * 1300), flips=st.lists(st.tuples(st.integers(0, 60 * 1300), st.integers(0, 255)),
+                                                     max_size=4))
+def test_mutated_pcapng_never_raises(cut, flips):
+    data = bytearray(pcapng_bytes())
+    for where, value in flips:
+        data[where % len(data)] = value
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "cut.pcapng"
+        path.write_bytes(bytes(data[:cut]))
+        try:
+            reader = PcapReader(path)
+        except PcapError:
+            assert cut < 4 or data[:4] != b"\x0a\x0d\x0d\x0a"
+            return
+        records = list(reader)
+        if not flips:
+            assert [len(r.payload) for r in records] == [len(r.payload) for r in PcapReader(CAPTURE)][:len(records)]
+        run = run_capture(path)
+        assert_counters_add_up(run.front.decoder, run.data_packets)
 
 
 @FUZZ

@@ -105,3 +105,19 @@ def test_replayer_paces_on_the_injected_clock():
     assert clock.now() - 100.0 == pytest.approx(span / 2.0, abs=1e-9)
     with pytest.raises(ValueError):
         Replayer(packets, speed=-1)
+
+
+def test_kernel_drop_counter_reports_an_overflowing_socket():
+    burst, after = 300, 5
+    with UdpSource("127.0.0.1", data_port=0, position_port=None, rcvbuf_bytes=4096) as src:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            for i in range(burst):                             # bounded burst; nobody reads meanwhile
+                tx.sendto(bytes([i % 256]) * 1206, ("127.0.0.1", src.data_port))
+            got = receive(src, burst, 0.3)
+            # the kernel stamps its drop count on datagrams queued after the drops: a live stream keeps coming
+            for i in range(after):                             # one at a time: these all fit
+                tx.sendto(b"\xff" * 1206, ("127.0.0.1", src.data_port))
+                got += receive(src, 1, 2.0)
+        drops = src.stats["kernel_drops"]
+    assert src.rcvbuf_bytes < 64 << 10 and len(got) < burst
+    assert drops > 0 and len(got) + drops == burst + after     # SO_RXQ_OVFL accounts for every lost datagram

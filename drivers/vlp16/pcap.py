@@ -139,7 +139,7 @@ class PcapReader:
             code, size = struct.unpack(endian + "HH", options[i:i + 4])
             if code == 0:
                 break
-            if code == 9 and size >= 1:
+            if code == 9 and size >= 1 and i + 4 < len(options):
                 v = options[i + 4]
                 return 2.0 ** -(v & 0x7F) if v & 0x80 else 10.0 ** -v
             i += 4 + ((size + 3) & ~3)
