@@ -56,8 +56,8 @@ class VelocityCommand:
 class PointCloud:
     """Decoded VLP-16 points, in firing order. Arrays share one length.
 
-    ``t_s`` is host-clock seconds (LidarClock estimate) when available, else NaN; ``toh_s`` is the sensor's own
-    seconds past the top of the hour.
+    ``toh_s`` is the sensor's own seconds past the top of the hour; per-point host-clock times (the LidarClock
+    estimate) travel beside the points in ``Revolution.t_host_s``.
     """
     stamp_s: float
     x_m: np.ndarray          # float32, sensor (or base_link after mount) frame
