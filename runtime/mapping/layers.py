@@ -52,8 +52,9 @@ def snapshot_from_tri(tri: np.ndarray, geometry: GridGeometry, robot_xy: tuple[f
                       robot: RobotGeometry | None = None, config: MappingConfig | None = None,
                       stamp_s: float = 0.0) -> MapSnapshot:
     """Every MapSnapshot field from a tri-state grid (``array[iy, ix]``, iy grows with y, odom frame): lethal and
-    cost by inflation, reach_m from the robot, the boundary from ``config.boundary``. Whole-grid work (no
-    windows): for tests, loaded maps and offline tools."""
+    cost by inflation, reach_m from the robot (coarsened as the map stage does, ``config.reach_coarsen``; pass
+    ``MappingConfig(reach_coarsen=1)`` for exact distances), the boundary from ``config.boundary``. Whole-grid
+    work (no windows): for tests, loaded maps and offline tools."""
     robot = robot or RobotGeometry()
     config = config or MappingConfig()
     tri = np.ascontiguousarray(tri, dtype=np.uint8)
@@ -62,7 +63,7 @@ def snapshot_from_tri(tri: np.ndarray, geometry: GridGeometry, robot_xy: tuple[f
     layers = PlanningLayers(tri, geometry.resolution_m, InflationRadii.of(robot, config.inflation_margin_m),
                             config.unknown_is_lethal)
     seeds = reach_seeds(layers.passable, geometry, robot_xy, config.reach_seed_radius_m)
-    reach = Reachability().field(layers.passable, seeds, geometry.resolution_m)
+    reach = Reachability(config.reach_coarsen).field(layers.passable, seeds, geometry.resolution_m)
     return MapSnapshot(stamp_s=stamp_s, geometry=geometry, tri=tri, logodds=logodds_from_tri(tri, config),
                        lethal=layers.lethal, cost=layers.cost, reach_m=reach,
                        robot_xy_m=(float(robot_xy[0]), float(robot_xy[1])), robot_yaw_rad=float(robot_yaw),

@@ -3,11 +3,19 @@
 Exact 8-connected Dijkstra in numba. With only two edge weights (orthogonal 12 units, diagonal 17 units, so
 diagonal/orthogonal = 1.4167 vs sqrt(2): at most 0.2 % long) Dijkstra needs no heap: two FIFO queues, one per
 weight, each stay sorted by distance because cells leave in distance order, so popping the smaller head is exact
-(a two-bucket Dial's algorithm). Each cell is settled once and every operation is O(1); the queues are circular
-buffers reused between calls, so a call allocates only its output array.
+(a two-bucket Dial's algorithm). Each cell is settled once and every operation is O(1). The search grid carries a
+one-cell impassable border, so the inner loop has no bounds checks; its distance buffer is reused and only the
+cells the previous call settled are reset.
 
 A diagonal step is allowed only when both orthogonal cells beside it are passable (no corner cutting), so a
 finite reach is a path under either planner convention.
+
+Coarsening (``coarsen`` = k > 1, the map stage uses 2): the search runs on k x k blocks, a block passable when any
+of its cells is, and every passable fine cell gets its block's distance. That is 4x fewer cells for k = 2 (a
+half-explored 800 x 800 grid has ~10^5 passable cells: ~2 ms exact, ~0.5 ms coarse here); distances are then
+block-centre to block-centre (within about one block, 0.1 m, of the fine value). "Any" cannot leak through
+obstacles, because lethal regions are at least twice the inscribed radius thick; it keeps every passage the
+fine grid has. It can bridge an unknown sliver at most 2k-2 cells thick between free cells.
 
 numba, not OpenCV: OpenCV has no geodesic distance transform over a mask, and the loop is hot and simple.
 """
@@ -20,31 +28,29 @@ import numpy as np
 
 ORTH_UNITS = 12
 DIAG_UNITS = 17
-_QUEUE_BITS = 18          # 262,144 pending entries per queue; grown (and the call repeated) if a wavefront exceeds it
+INF_UNITS = 2**31 - 1     # passable, not reached (yet)
+BLOCKED = -1              # impassable: no step ever lowers it, so the inner loop needs no separate mask
+_QUEUE_BITS = 16          # 65,536 pending entries per queue; grown (and the call repeated) if a wavefront exceeds it
 
 
 @numba.njit(cache=True, nogil=True)
-def _dijkstra(passable, seed_iy, seed_ix, seed_units, reach, order, q_cell, q_dist, mask):  # pragma: no cover
-    """Fill ``reach`` (inf on entry) with distances in units; return the settled count, or -1 on queue overflow.
-    ``order`` receives the settled cells (flat indices) in settling order."""
-    h, w = passable.shape
-    flat = passable.ravel()
-    out = reach.ravel()
-    # queue 0 = orthogonal steps (and seeds), queue 1 = diagonal steps; head/tail are monotone counters
+def _dijkstra(dist, w, seeds, seed_units, order, q_cell, q_dist, mask):  # pragma: no cover - compiled
+    """``dist``: flat int32 over a grid with a BLOCKED 1-cell border, row length ``w``, INF on passable cells on
+    entry. Settled cells are listed in ``order``. Returns the settled count, or -1 on queue overflow."""
     h0 = 0
     t0 = 0
     h1 = 0
     t1 = 0
-    for k in range(seed_iy.shape[0]):
-        c = seed_iy[k] * w + seed_ix[k]
-        if seed_units[k] < out[c]:
-            out[c] = seed_units[k]
+    for k in range(seeds.shape[0]):
+        c = seeds[k]
+        if seed_units[k] < dist[c]:
+            dist[c] = seed_units[k]
             q_cell[0, t0 & mask] = c
             q_dist[0, t0 & mask] = seed_units[k]
             t0 += 1
     n = 0
     while h0 < t0 or h1 < t1:
-        if t0 - h0 > mask or t1 - h1 > mask:
+        if t0 - h0 > mask - 4 or t1 - h1 > mask - 4:
             return -1
         if h1 >= t1 or (h0 < t0 and q_dist[0, h0 & mask] <= q_dist[1, h1 & mask]):
             c = q_cell[0, h0 & mask]
@@ -54,91 +60,167 @@ def _dijkstra(passable, seed_iy, seed_ix, seed_units, reach, order, q_cell, q_di
             c = q_cell[1, h1 & mask]
             d = q_dist[1, h1 & mask]
             h1 += 1
-        if d > out[c]:
-            continue                      # a stale entry: the cell was settled closer
+        if d > dist[c]:
+            continue                      # stale: the cell was settled closer
         order[n] = c
         n += 1
-        iy = c // w
-        ix = c - iy * w
-        left = ix > 0 and flat[c - 1]
-        right = ix < w - 1 and flat[c + 1]
-        down = iy > 0 and flat[c - w]
-        up = iy < h - 1 and flat[c + w]
         dn = d + 12
-        if left and dn < out[c - 1]:
-            out[c - 1] = dn
+        dl = dist[c - 1]
+        dr = dist[c + 1]
+        dd_ = dist[c - w]
+        du = dist[c + w]
+        if dn < dl:
+            dist[c - 1] = dn
             q_cell[0, t0 & mask] = c - 1
             q_dist[0, t0 & mask] = dn
             t0 += 1
-        if right and dn < out[c + 1]:
-            out[c + 1] = dn
+        if dn < dr:
+            dist[c + 1] = dn
             q_cell[0, t0 & mask] = c + 1
             q_dist[0, t0 & mask] = dn
             t0 += 1
-        if down and dn < out[c - w]:
-            out[c - w] = dn
+        if dn < dd_:
+            dist[c - w] = dn
             q_cell[0, t0 & mask] = c - w
             q_dist[0, t0 & mask] = dn
             t0 += 1
-        if up and dn < out[c + w]:
-            out[c + w] = dn
+        if dn < du:
+            dist[c + w] = dn
             q_cell[0, t0 & mask] = c + w
             q_dist[0, t0 & mask] = dn
             t0 += 1
-        dd = d + 17
-        for nb, ok in ((c - w - 1, down and left), (c - w + 1, down and right),
-                       (c + w - 1, up and left), (c + w + 1, up and right)):
-            if ok and flat[nb] and dd < out[nb]:
-                out[nb] = dd
-                q_cell[1, t1 & mask] = nb
-                q_dist[1, t1 & mask] = dd
-                t1 += 1
+        dg = d + 17
+        # diagonals only between two passable orthogonal neighbours (no corner cutting)
+        if dl >= 0 and dd_ >= 0 and dg < dist[c - w - 1]:
+            dist[c - w - 1] = dg
+            q_cell[1, t1 & mask] = c - w - 1
+            q_dist[1, t1 & mask] = dg
+            t1 += 1
+        if dr >= 0 and dd_ >= 0 and dg < dist[c - w + 1]:
+            dist[c - w + 1] = dg
+            q_cell[1, t1 & mask] = c - w + 1
+            q_dist[1, t1 & mask] = dg
+            t1 += 1
+        if dl >= 0 and du >= 0 and dg < dist[c + w - 1]:
+            dist[c + w - 1] = dg
+            q_cell[1, t1 & mask] = c + w - 1
+            q_dist[1, t1 & mask] = dg
+            t1 += 1
+        if dr >= 0 and du >= 0 and dg < dist[c + w + 1]:
+            dist[c + w + 1] = dg
+            q_cell[1, t1 & mask] = c + w + 1
+            q_dist[1, t1 & mask] = dg
+            t1 += 1
     return n
 
 
 @numba.njit(cache=True, nogil=True)
-def _scale(reach, order, n, scale):  # pragma: no cover - compiled
-    out = reach.ravel()
+def _reset(dist, order, n):  # pragma: no cover - compiled
     for k in range(n):
-        out[order[k]] *= scale
+        dist[order[k]] = 2147483647
+
+
+@numba.njit(cache=True, nogil=True)
+def _coarsen_into(passable, k, dist, wp, y0, y1, x0, x1):  # pragma: no cover - compiled
+    """Block (cy, cx) in [y0, y1) x [x0, x1): INF if any of its k x k cells is passable, else BLOCKED."""
+    h, w = passable.shape
+    for cy in range(y0, y1):
+        for cx in range(x0, x1):
+            v = -1
+            for yy in range(cy * k, min(cy * k + k, h)):
+                for xx in range(cx * k, min(cx * k + k, w)):
+                    if passable[yy, xx]:
+                        v = 2147483647
+            dist[(cy + 1) * wp + cx + 1] = v
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True)
+def _expand(pflat, h, w, k, dist, wp, scale, oflat):  # pragma: no cover - compiled
+    """oflat[iy*w + ix] = block distance (m) for passable fine cells, inf otherwise (every cell written).
+    Flat 1-D loops: numba vectorises these, not the 2-D form (3x slower measured)."""
+    inf = np.float32(np.inf)
+    cw = (w + k - 1) // k
+    cvals = np.empty(cw, np.float32)
+    vals = np.empty(cw * k, np.float32)
+    for iy in range(h):
+        if iy % k == 0:
+            row = (iy // k + 1) * wp + 1
+            for cx in range(cw):
+                d = dist[row + cx]
+                cvals[cx] = inf if (d == 2147483647 or d < 0) else np.float32(d) * scale
+            for j in range(k):
+                for cx in range(cw):
+                    vals[cx * k + j] = cvals[cx]
+        base = iy * w
+        for ix in range(w):
+            oflat[base + ix] = vals[ix] if pflat[base + ix] else inf
 
 
 class Reachability:
-    """Reusable buffers for repeated reachability queries on grids of one (or a growing) size."""
+    """Path-distance fields over one (growing) grid, with the block grid kept incrementally.
 
-    def __init__(self) -> None:
+    ``field`` works alone (it rebuilds when the shape changes); a caller that changes ``passable`` in place tells
+    it with ``update(passable, box)`` (or ``rebuild``) so only changed blocks are recomputed."""
+
+    def __init__(self, coarsen: int = 1) -> None:
+        if coarsen < 1:
+            raise ValueError("coarsen must be >= 1")
+        self.coarsen = coarsen
         self._bits = _QUEUE_BITS
         self._alloc_queues()
-        self._order = np.empty(0, dtype=np.int32)
+        self._fine_shape: tuple[int, int] | None = None
 
     def _alloc_queues(self) -> None:
         self._q_cell = np.empty((2, 1 << self._bits), dtype=np.int32)
-        self._q_dist = np.empty((2, 1 << self._bits), dtype=np.float32)
+        self._q_dist = np.empty((2, 1 << self._bits), dtype=np.int32)
+
+    def rebuild(self, passable: np.ndarray) -> None:
+        h, w = passable.shape
+        k = self.coarsen
+        ch, cw = -(-h // k), -(-w // k)
+        self._wp = cw + 2
+        self._dist = np.full((ch + 2) * (cw + 2), BLOCKED, dtype=np.int32)
+        _coarsen_into(passable, k, self._dist, self._wp, 0, ch, 0, cw)
+        self._order = np.empty(self._dist.size, dtype=np.int32)
+        self._fine_shape = (h, w)
+
+    def update(self, passable: np.ndarray, y0: int, y1: int, x0: int, x1: int) -> None:
+        """Cells in [y0, y1) x [x0, x1) of ``passable`` changed."""
+        if passable.shape != self._fine_shape:
+            self.rebuild(passable)
+            return
+        if y1 <= y0 or x1 <= x0:
+            return
+        k = self.coarsen
+        _coarsen_into(passable, k, self._dist, self._wp, y0 // k, -(-y1 // k), x0 // k, -(-x1 // k))
 
     def field(self, passable: np.ndarray, seeds: list[tuple[int, int, float]], resolution_m: float) -> np.ndarray:
-        """float32 path distance (m) from the nearest seed (iy, ix, start distance m) over ``passable`` cells.
+        """float32 path distance (m) from the nearest seed (iy, ix, start distance m) over ``passable``.
         Seeds outside the grid or on impassable cells are ignored."""
-        h, w = passable.shape
-        if self._order.shape[0] < h * w:
-            self._order = np.empty(h * w, dtype=np.int32)
-        unit_m = resolution_m / ORTH_UNITS
-        ok = [(iy, ix, d) for iy, ix, d in seeds if 0 <= iy < h and 0 <= ix < w and passable[iy, ix]]
-        seed_iy = np.array([s[0] for s in ok], dtype=np.int64)
-        seed_ix = np.array([s[1] for s in ok], dtype=np.int64)
-        seed_units = np.array([math.floor(s[2] / unit_m) for s in ok], dtype=np.float32)
         passable = np.ascontiguousarray(passable, dtype=np.bool_)
+        if passable.shape != self._fine_shape:
+            self.rebuild(passable)
+        h, w = passable.shape
+        k, wp = self.coarsen, self._wp
+        unit_m = resolution_m * k / ORTH_UNITS
+        ok = [(iy, ix, d) for iy, ix, d in seeds if 0 <= iy < h and 0 <= ix < w and passable[iy, ix]]
+        flat_seeds = np.array([(iy // k + 1) * wp + ix // k + 1 for iy, ix, _ in ok], dtype=np.int64)
+        seed_units = np.array([math.floor(d / unit_m) for _, _, d in ok], dtype=np.int32)
         while True:
-            reach = np.full((h, w), np.inf, dtype=np.float32)
-            n = _dijkstra(passable, seed_iy, seed_ix, seed_units, reach, self._order, self._q_cell, self._q_dist,
+            n = _dijkstra(self._dist, wp, flat_seeds, seed_units, self._order, self._q_cell, self._q_dist,
                           (1 << self._bits) - 1)
             if n >= 0:
                 break
-            self._bits += 2          # a wavefront wider than the queue: grow it and start again
+            self.rebuild(passable)    # the settled list is incomplete after an overflow: start clean
+            self._bits += 2           # with a queue big enough for this wavefront
             self._alloc_queues()
-        _scale(reach, self._order, n, np.float32(unit_m))
-        return reach
+        out = np.empty((h, w), dtype=np.float32)
+        _expand(passable.view(np.uint8).ravel(), h, w, k, self._dist, wp, np.float32(unit_m), out.ravel())
+        _reset(self._dist, self._order, n)     # back to INF, so ``update`` may write blocks between calls
+        return out
 
 
-def reach_field(passable: np.ndarray, source_cell: tuple[int, int], resolution_m: float) -> np.ndarray:
+def reach_field(passable: np.ndarray, source_cell: tuple[int, int], resolution_m: float,
+                coarsen: int = 1) -> np.ndarray:
     """One-off convenience: path distance (m) from ``source_cell`` (iy, ix) over ``passable``."""
-    return Reachability().field(passable, [(source_cell[0], source_cell[1], 0.0)], resolution_m)
+    return Reachability(coarsen).field(passable, [(source_cell[0], source_cell[1], 0.0)], resolution_m)

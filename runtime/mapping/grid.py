@@ -1,0 +1,124 @@
+"""The log-odds occupancy grid in ``odom``: grows as the robot goes, keeps its tri-state view up to date.
+
+Log-odds are float32 (0 = the p = 0.5 prior). Growth pads whole cells on the sides that need it, so every
+existing cell keeps its index offset, value and tri state, and new cells enter unknown (l = 0).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .config import MappingConfig
+from .mapio import FREE, OCCUPIED, UNKNOWN
+from .raycast_update import (B_X0, B_X1, B_Y0, B_Y1, S_CHANGED, S_DH, S_KNOWN_DELTA, S_TOUCHED, UpdateResult,
+                             empty_box, integrate_beams, steps_bound)
+from .snapshot import GridGeometry
+
+_GROW_ALIGN = 32          # grow in multiples of this many cells (fewer, larger reallocations)
+_MARK_LIMIT = 1 << 29     # stamps are int32 = 3 * mark + 2; restart marks well before that overflows
+
+
+class LogOddsGrid:
+    def __init__(self, config: MappingConfig, geometry: GridGeometry | None = None) -> None:
+        self.config = config
+        if geometry is None:
+            n = int(math.ceil(config.initial_size_m / config.resolution_m))
+            half = n // 2
+            geometry = GridGeometry(config.resolution_m, -half * config.resolution_m, -half * config.resolution_m,
+                                    n, n)
+        self.geometry = geometry
+        shape = (geometry.height, geometry.width)
+        self.logodds = np.zeros(shape, dtype=np.float32)
+        self.tri = np.full(shape, UNKNOWN, dtype=np.uint8)
+        self._stamp = np.zeros(shape, dtype=np.int32)
+        self._mark = 0
+        self._cells = np.empty(1 << 16, dtype=np.int64)     # the cells one scan touches (reused buffer)
+        self.known_cells = 0
+        self._params = np.array([config.l_min, config.l_max, config.l_occupied, config.l_free, config.l_hit,
+                                 config.l_miss], dtype=np.float32)
+
+    @classmethod
+    def from_tri(cls, tri: np.ndarray, geometry: GridGeometry, config: MappingConfig) -> "LogOddsGrid":
+        """A grid holding a tri-state map (e.g. a loaded one): known cells at their clamp, unknown at 0."""
+        grid = cls(config, geometry)
+        grid.tri[...] = tri
+        grid.logodds[tri == OCCUPIED] = np.float32(config.l_max)
+        grid.logodds[tri == FREE] = np.float32(config.l_min)
+        grid.tri[(tri != OCCUPIED) & (tri != FREE)] = UNKNOWN
+        grid.known_cells = int(np.count_nonzero(grid.tri != UNKNOWN))
+        return grid
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.logodds.shape
+
+    # ---------------------------------------------------------------- growth
+    def ensure_contains(self, x_min: float, y_min: float, x_max: float, y_max: float) -> tuple | None:
+        """Grow so the box (m, odom) lies inside; returns ((pad_y0, pad_y1), (pad_x0, pad_x1)) or None."""
+        g = self.geometry
+        res = g.resolution_m
+        need = (int(math.floor((y_min - g.origin_y_m) / res)), int(math.floor((y_max - g.origin_y_m) / res)),
+                int(math.floor((x_min - g.origin_x_m) / res)), int(math.floor((x_max - g.origin_x_m) / res)))
+        margin = int(math.ceil(self.config.grow_margin_m / res))
+
+        def pad_for(lo: int, hi: int, size: int) -> tuple[int, int]:
+            before = 0 if lo >= 0 else _align(-lo + margin)
+            after = 0 if hi < size else _align(hi - size + 1 + margin)
+            return before, after
+
+        pad_y = pad_for(need[0], need[1], g.height)
+        pad_x = pad_for(need[2], need[3], g.width)
+        if pad_y == (0, 0) and pad_x == (0, 0):
+            return None
+        self._pad(pad_y, pad_x)
+        return pad_y, pad_x
+
+    def _pad(self, pad_y: tuple[int, int], pad_x: tuple[int, int]) -> None:
+        g = self.geometry
+        pads = (pad_y, pad_x)
+        self.logodds = np.pad(self.logodds, pads, constant_values=0.0)
+        self.tri = np.pad(self.tri, pads, constant_values=UNKNOWN)
+        self._stamp = np.pad(self._stamp, pads, constant_values=0)
+        self.geometry = GridGeometry(g.resolution_m, g.origin_x_m - pad_x[0] * g.resolution_m,
+                                     g.origin_y_m - pad_y[0] * g.resolution_m,
+                                     g.height + sum(pad_y), g.width + sum(pad_x))
+
+    # ---------------------------------------------------------------- update
+    def integrate(self, origins_xy: np.ndarray, ends_xy: np.ndarray, hit: np.ndarray) -> UpdateResult:
+        """One scan's beams in odom metres: (N, 2) origins, (N, 2) end points, hit[N] (False = no-return beam
+        cut at the effective range). Grows the grid to hold them first."""
+        origins_xy = np.asarray(origins_xy, dtype=np.float64).reshape(-1, 2)
+        ends_xy = np.asarray(ends_xy, dtype=np.float64).reshape(-1, 2)
+        hit = np.ascontiguousarray(hit, dtype=np.bool_)
+        if origins_xy.shape[0] == 0:
+            return UpdateResult(0.0, 0, 0, 0, (0, 0, 0, 0), 0)
+        both = np.concatenate([origins_xy, ends_xy])
+        lo, hi = both.min(axis=0), both.max(axis=0)
+        self.ensure_contains(lo[0], lo[1], hi[0], hi[1])
+        g = self.geometry
+        y0, x0 = g.cells_of(origins_xy)
+        y1, x1 = g.cells_of(ends_xy)
+        self._next_mark()
+        stats = np.zeros(4, dtype=np.float64)
+        box = empty_box()
+        need = steps_bound(y0, x0, y1, x1)
+        if self._cells.shape[0] < need:
+            self._cells = np.empty(max(need, 2 * self._cells.shape[0]), dtype=np.int64)
+        integrate_beams(self.logodds, self.tri, self._stamp, self._mark, y0, x0, y1, x1, hit, self._params,
+                        stats, box, self._cells)
+        self.known_cells += int(stats[S_KNOWN_DELTA])
+        tri_box = (int(box[B_Y0]), int(box[B_Y1]), int(box[B_X0]), int(box[B_X1])) if box[B_Y1] >= 0 else (0, 0, 0, 0)
+        return UpdateResult(delta_entropy_bits=float(stats[S_DH]), cells_touched=int(stats[S_TOUCHED]),
+                            cells_changed=int(stats[S_CHANGED]), known_delta=int(stats[S_KNOWN_DELTA]),
+                            tri_box=tri_box, beams=int(hit.shape[0]))
+
+    def _next_mark(self) -> None:
+        self._mark += 1
+        if self._mark >= _MARK_LIMIT:
+            self._stamp[...] = 0
+            self._mark = 1
+
+
+def _align(n: int) -> int:
+    return int(math.ceil(n / _GROW_ALIGN)) * _GROW_ALIGN

@@ -1,0 +1,54 @@
+"""Grids on disk (ROS map_server YAML + PNG via ``mapio``: 0 occupied, 254 free, 205 unknown) and placing an odom
+grid into another frame's image (the benchmark's ``map.png`` is the runtime's grid placed in ``map`` through the
+start pose).
+
+Internal grids are ``array[iy, ix]`` with iy growing with y; images have row 0 at the top, so writers flip rows.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..frames import Transform2D
+from .mapio import UNKNOWN, MapFileError, load_map, save_map
+from .snapshot import GridGeometry
+
+
+def save_grid(yaml_path: str | Path, tri: np.ndarray, geometry: GridGeometry, extra: dict | None = None) -> Path:
+    """Write an odom tri-state grid as map_server YAML + PNG (origin = the grid's lower-left corner, yaw 0)."""
+    return save_map(yaml_path, np.ascontiguousarray(tri[::-1]), geometry.resolution_m,
+                    origin=(geometry.origin_x_m, geometry.origin_y_m, 0.0), extra=extra)
+
+
+def load_grid(yaml_path: str | Path) -> tuple[np.ndarray, GridGeometry]:
+    """Read a map_server map back as (tri ``array[iy, ix]``, GridGeometry). Rotated origins are refused."""
+    m = load_map(yaml_path)
+    if abs(m.origin[2]) > 1e-9:
+        raise MapFileError(f"{yaml_path}: origin yaw {m.origin[2]} is not supported (grids are axis-aligned)")
+    tri = np.ascontiguousarray(m.tri[::-1])
+    return tri, GridGeometry(m.resolution_m, m.origin[0], m.origin[1], m.height, m.width)
+
+
+def place_in_frame(tri: np.ndarray, geometry: GridGeometry, grid_in_frame: Transform2D, height: int, width: int,
+                   resolution_m: float, origin_xy_m: tuple[float, float]) -> np.ndarray:
+    """Resample ``tri`` (odom) into an image of another frame (row 0 at the top), nearest neighbour.
+
+    ``grid_in_frame`` is the odom frame's pose in the target frame (for ``map``: the start pose). Output pixels
+    whose centre falls outside the grid are UNKNOWN; values stay 0/205/254."""
+    rows = np.arange(height)
+    cols = np.arange(width)
+    xm = origin_xy_m[0] + (cols + 0.5) * resolution_m                    # (W,)
+    ym = origin_xy_m[1] + (height - rows - 0.5) * resolution_m           # (H,)
+    c, s = math.cos(grid_in_frame.yaw_rad), math.sin(grid_in_frame.yaw_rad)
+    dx = xm[None, :] - grid_in_frame.x_m
+    dy = ym[:, None] - grid_in_frame.y_m
+    xo = c * dx + s * dy                                                  # odom = R^T (p - t)
+    yo = -s * dx + c * dy
+    ix = np.floor((xo - geometry.origin_x_m) / geometry.resolution_m).astype(np.int64)
+    iy = np.floor((yo - geometry.origin_y_m) / geometry.resolution_m).astype(np.int64)
+    inside = (ix >= 0) & (ix < geometry.width) & (iy >= 0) & (iy < geometry.height)
+    out = np.full((height, width), UNKNOWN, dtype=np.uint8)
+    out[inside] = tri[iy[inside], ix[inside]]
+    return out

@@ -1,0 +1,93 @@
+"""3-D -> 2-D: one VLP-16 revolution (points in ``base_link``, z = 0 on the floor) to a ``PlanarScan``.
+
+Per point (vectorised numpy, no Python loop over points):
+- the robot's own body (a box in base_link) is dropped;
+- only returns inside the height band [z_min, z_max] above the floor count: floor returns and anything the robot
+  passes under are not obstacles;
+- horizontal range r = hypot(x, y); a return with min_range <= r <= max_range is valid.
+
+Per azimuth bin (``bin_width_deg``, bin b covers [-pi + b*w, -pi + (b+1)*w), reported at its centre):
+- range = the nearest valid return;
+- no valid return, but an in-band return on the body or closer than min_range: the beams were blocked, the bin
+  is unknown (NaN, ``no_return`` False) -- clearing through the body would invent free space;
+- otherwise ``no_return`` (nothing within the effective range: the full-mapping input).
+
+Per-bin time: the mean host time of the in-band points in the bin, interpolated (periodically, over bin index)
+for bins without any, so each beam can be placed by the pose at its firing time.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..frames import Transform3D
+from ..messages import BASE_LINK, PlanarScan, Revolution
+from .config import ProjectionConfig
+
+
+class ProjectionError(ValueError):
+    """A revolution that cannot be projected (wrong frame, mismatched arrays); one line."""
+
+
+class Projector:
+    def __init__(self, config: ProjectionConfig | None = None, mount: Transform3D | None = None) -> None:
+        self.config = config or ProjectionConfig()
+        self.mount = mount          # applied only to clouds still in the lidar frame
+        self.n_bins = self.config.n_bins
+        self.bin_width_rad = math.radians(self.config.bin_width_deg)
+        self.angles_rad = -math.pi + (np.arange(self.n_bins) + 0.5) * self.bin_width_rad
+
+    def project(self, rev: Revolution) -> PlanarScan:
+        pts = rev.points
+        x, y, z = pts.x_m, pts.y_m, pts.z_m
+        if pts.frame != BASE_LINK:
+            if self.mount is None:
+                raise ProjectionError(f"points are in '{pts.frame}', expected '{BASE_LINK}' (no mount configured)")
+            x, y, z = self.mount.apply(x, y, z)
+        t = rev.t_host_s
+        if not (len(x) == len(y) == len(z) == len(t)):
+            raise ProjectionError(f"point arrays differ in length ({len(x)}, {len(y)}, {len(z)}, {len(t)})")
+        return self.project_points(x, y, z, t, rev.stamp_s, rev.start_s, rev.end_s)
+
+    def project_points(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, t: np.ndarray, stamp_s: float,
+                       start_s: float, end_s: float) -> PlanarScan:
+        c = self.config
+        n = self.n_bins
+        idx = np.flatnonzero((z >= c.z_min_m) & (z <= c.z_max_m))
+        xb, yb, zb = x[idx], y[idx], z[idx]
+        r2 = xb * xb + yb * yb                      # squared ranges: one sqrt per bin instead of per point
+        with np.errstate(invalid="ignore"):          # NaN points cast to some int, clipped, never valid
+            b = ((np.arctan2(yb, xb) + math.pi) * (1.0 / self.bin_width_rad)).astype(np.int64)
+        np.clip(b, 0, n - 1, out=b)                 # arctan2 == pi lands on the last bin; NaN points anywhere
+        body = ((xb >= c.self_x_m[0]) & (xb <= c.self_x_m[1]) & (yb >= c.self_y_m[0]) & (yb <= c.self_y_m[1])
+                & (zb <= c.self_z_max_m))
+        near = r2 < c.min_range_m ** 2
+        valid = ~body & ~near & (r2 <= c.max_range_m ** 2)      # NaN compares False: never valid
+        nearest2 = np.full(n, np.inf, dtype=r2.dtype)
+        np.minimum.at(nearest2, b[valid], r2[valid])
+        occluded = np.zeros(n, dtype=bool)
+        occluded[b[body | near]] = True
+        has_range = np.isfinite(nearest2)
+        ranges = np.where(has_range, np.sqrt(nearest2.astype(np.float64)), np.nan)
+        no_return = ~has_range & ~occluded
+        bin_t = self._bin_times(b, t[idx], start_s, end_s)
+        return PlanarScan(stamp_s=stamp_s, angles_rad=self.angles_rad, ranges_m=ranges, no_return=no_return,
+                          max_range_m=c.max_range_m, t_s=bin_t)
+
+    def _bin_times(self, b: np.ndarray, t: np.ndarray, start_s: float, end_s: float) -> np.ndarray | None:
+        """Firing time per bin: the time of an in-band point in it (points of one bin fire within ~0.14 ms of
+        each other), interpolated over bin index for bins without one."""
+        bin_t = np.full(self.n_bins, np.nan)
+        bin_t[b] = t
+        have = np.isfinite(bin_t)
+        if have.all():
+            return bin_t
+        if not have.any():
+            if math.isfinite(start_s) and math.isfinite(end_s):
+                return np.linspace(start_s, end_s, self.n_bins)
+            return None
+        # periodic interpolation across the gaps (one sweep wraps once, at the cut angle)
+        idx = np.arange(self.n_bins)
+        bin_t[~have] = np.interp(idx[~have], idx[have], bin_t[have], period=self.n_bins)
+        return bin_t

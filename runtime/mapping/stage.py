@@ -1,0 +1,148 @@
+"""The map stage: one revolution (or planar scan) + odometry -> an updated grid and a ``MapSnapshot``.
+
+Per step, everything windowed to what the scan touched:
+1. projection (numpy) of a Revolution to a PlanarScan (skipped for planar input);
+2. pose lookup: each beam's origin and direction from the odometry pose interpolated at the beam's time;
+3. ray update (numba): log-odds, clamping, tri-state, known count and the entropy change over touched cells;
+4. inflation (OpenCV distance transform) redone only on the window whose tri state changed;
+5. reachability (numba Dijkstra) from the robot over the passable cells of the whole grid;
+6. the snapshot: copies of the grid layers, so a consumer holding it never sees the next update.
+
+Bad input never raises out of ``step``: it is counted in ``skipped`` by reason and the previous snapshot stays.
+Time is injected (``now``); nothing here reads a clock.
+"""
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..frames import Transform3D
+from ..messages import PlanarScan, Revolution
+from ..robot import RobotGeometry
+from .boundary import boundary_mask
+from .config import MappingConfig
+from .grid import LogOddsGrid
+from .grid_io import save_grid
+from .inflation import InflationRadii, PlanningLayers
+from .layers import reach_seeds
+from .pose_buffer import PoseBuffer, PoseUnavailable
+from .projection import ProjectionError, Projector
+from .reachability import Reachability
+from .snapshot import GridGeometry, MapSnapshot
+
+
+@dataclass(frozen=True)
+class MapUpdateStats:
+    stamp_s: float
+    delta_entropy_bits: float      # the reward's R1 is -delta (entropy reduction); exactly 0 if nothing changed
+    cells_touched: int
+    cells_changed: int
+    known_cells: int               # FREE + OCCUPIED after the update
+    known_delta: int
+    beams_hit: int
+    beams_cleared: int             # no-return beams cleared to the effective range (0 in semi mode)
+    grew: bool
+
+
+@dataclass(frozen=True)
+class MapUpdate:
+    snapshot: MapSnapshot | None   # the latest snapshot (the previous one when this input was skipped)
+    stats: MapUpdateStats | None   # None when skipped
+    skipped: str | None = None     # reason, when the input was not used
+
+
+class MapStage:
+    def __init__(self, config: MappingConfig | None = None, robot: RobotGeometry | None = None,
+                 mount: Transform3D | None = None, make_snapshots: bool = True,
+                 geometry: GridGeometry | None = None) -> None:
+        self.config = config or MappingConfig()
+        self.robot = robot or RobotGeometry()
+        self.projector = Projector(self.config.projection, mount)
+        self.grid = LogOddsGrid(self.config, geometry)     # default: initial_size_m square about the odom origin
+        self.radii = InflationRadii.of(self.robot, self.config.inflation_margin_m)
+        self.layers = PlanningLayers(self.grid.tri, self.config.resolution_m, self.radii,
+                                     self.config.unknown_is_lethal)
+        self._reach = Reachability(self.config.reach_coarsen)
+        self._reach.rebuild(self.layers.passable)
+        self._boundary = boundary_mask(self.config.boundary, self.grid.geometry)
+        self.make_snapshots = make_snapshots    # False: update only (offline information-gain runs)
+        self.snapshot: MapSnapshot | None = None
+        self.skipped: Counter[str] = Counter()
+        self.updates = 0
+
+    # ---------------------------------------------------------------- the step
+    def step(self, scan: Revolution | PlanarScan, poses: PoseBuffer, now: float) -> MapUpdate:
+        if isinstance(scan, Revolution):
+            try:
+                scan = self.projector.project(scan)
+            except ProjectionError:
+                return self._skip("bad_revolution")
+        if not isinstance(scan, PlanarScan):
+            return self._skip("not_a_scan")
+        beams = self._select_beams(scan)
+        if beams is None:
+            return self._skip("bad_scan")
+        angles, ranges, hit, times = beams
+        try:
+            px, py, pyaw = poses.at_many(times)
+            robot = poses.at(scan.stamp_s)       # the snapshot is the map as of the scan
+        except PoseUnavailable:
+            return self._skip("pose_unavailable")
+        heading = pyaw + angles
+        origins = np.stack([px, py], axis=1)
+        ends = origins + ranges[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1)
+        before = self.grid.shape
+        result = self.grid.integrate(origins, ends, hit)
+        grew = self.grid.shape != before
+        if grew:
+            self.layers.rebuild(self.grid.tri)
+            self._reach.rebuild(self.layers.passable)
+            self._boundary = boundary_mask(self.config.boundary, self.grid.geometry)
+        else:
+            box = self.layers.update_window(self.grid.tri, *result.tri_box)
+            self._reach.update(self.layers.passable, *box)
+        self.updates += 1
+        stats = MapUpdateStats(stamp_s=scan.stamp_s, delta_entropy_bits=result.delta_entropy_bits,
+                               cells_touched=result.cells_touched, cells_changed=result.cells_changed,
+                               known_cells=self.grid.known_cells, known_delta=result.known_delta,
+                               beams_hit=int(hit.sum()), beams_cleared=int((~hit).sum()), grew=grew)
+        if self.make_snapshots:
+            self.snapshot = self._snapshot(scan.stamp_s, (robot.x_m, robot.y_m), robot.yaw_rad)
+        return MapUpdate(self.snapshot, stats)
+
+    def _select_beams(self, scan: PlanarScan):
+        """(angles, ranges, hit, times) of the beams to integrate, or None for a malformed scan."""
+        n = scan.angles_rad.shape[0]
+        if scan.ranges_m.shape != (n,) or scan.no_return.shape != (n,) or not scan.max_range_m > 0:
+            return None
+        if scan.t_s is not None and np.shape(scan.t_s) != (n,):
+            return None
+        r = scan.ranges_m
+        hit = np.isfinite(r) & ~scan.no_return & (r > 0) & (r <= scan.max_range_m)
+        # a finite range beyond max_range is "nothing within the effective range", like a flagged no-return
+        clear = (scan.no_return | (np.isfinite(r) & (r > scan.max_range_m))) & ~hit
+        use = hit | clear if self.config.mode == "full" else hit
+        ranges = np.where(hit, r, scan.max_range_m)[use]
+        times = np.full(n, scan.stamp_s) if scan.t_s is None else np.asarray(scan.t_s, dtype=np.float64)
+        times = np.where(np.isfinite(times), times, scan.stamp_s)
+        return scan.angles_rad[use], ranges, hit[use], times[use]
+
+    def _skip(self, reason: str) -> MapUpdate:
+        self.skipped[reason] += 1
+        return MapUpdate(self.snapshot, None, reason)
+
+    def _snapshot(self, stamp_s: float, robot_xy: tuple[float, float], robot_yaw: float) -> MapSnapshot:
+        g = self.grid.geometry
+        seeds = reach_seeds(self.layers.passable, g, robot_xy, self.config.reach_seed_radius_m)
+        reach = self._reach.field(self.layers.passable, seeds, g.resolution_m)
+        return MapSnapshot(stamp_s=stamp_s, geometry=g, tri=self.grid.tri.copy(), logodds=self.grid.logodds.copy(),
+                           lethal=self.layers.lethal.copy(), cost=self.layers.cost.copy(), reach_m=reach,
+                           robot_xy_m=(float(robot_xy[0]), float(robot_xy[1])), robot_yaw_rad=float(robot_yaw),
+                           boundary=self._boundary)
+
+    # ---------------------------------------------------------------- persistence
+    def save(self, yaml_path) -> None:
+        """The current grid as map_server YAML + PNG in odom."""
+        save_grid(yaml_path, self.grid.tri, self.grid.geometry)
