@@ -126,6 +126,7 @@ def _decode(args) -> int:
     _warn_if_cut(run.reader, args.capture)
     arrays = capture_arrays(run)
     out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
     with out.open("wb") as fh:            # a file handle keeps the name exactly as given (no added .npz)
         np.savez(fh, **arrays)
     drops = run.front.decoder.drops()
