@@ -9,7 +9,8 @@ cell square overlap or touch; the test is the separating-axis theorem on the fou
 forward/left), exact in floating point. To keep one DWA cycle within milliseconds, a numba kernel first looks up the
 distance transform at the pose: a pose far from every obstacle (> circumscribed radius + one cell diagonal) is
 clear, one whose nearest obstacle centre lies inside the inscribed circle collides, and only the band in between
-runs the exact test over the cells under the rectangle's bounding box. A rollout stops at its first collision.
+runs the exact test, over the occupied cells under the rectangle's bounding box (found row by row through a
+next-occupied-column table, so free cells cost nothing). A rollout stops at its first collision.
 """
 from __future__ import annotations
 
@@ -31,13 +32,19 @@ class ObstacleWindow:
 
     ``occ[iy, ix]`` (uint8 0/1) and ``dist_m`` (float32, centre-to-centre distance to the nearest occupied cell)
     cover x in [origin_x_m, origin_x_m + width*res), the same for y; cells outside the map count as free (or as
-    occupied with ``unknown_is_obstacle``).
+    occupied with ``unknown_is_obstacle``). ``next_occ[iy, ix]`` is the first occupied column >= ix in row iy
+    (``width`` if none), so the exact test visits only the occupied cells under a footprint, not every cell.
     """
     occ: np.ndarray
     dist_m: np.ndarray
     origin_x_m: float
     origin_y_m: float
     resolution_m: float
+    next_occ: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.next_occ is None:
+            object.__setattr__(self, "next_occ", next_occupied(self.occ))
 
     @classmethod
     def around(cls, snapshot: MapSnapshot, x_m: float, y_m: float, radius_m: float,
@@ -79,8 +86,17 @@ class ObstacleWindow:
         return bool(np.hypot(dx, dy).min() * res > radius_m)
 
 
+def next_occupied(occ: np.ndarray) -> np.ndarray:
+    """int32 (H, W+1): for each row, the first occupied column at or after each column (W where none)."""
+    h, w = occ.shape
+    cols = np.where(occ != 0, np.arange(w, dtype=np.int32), np.int32(w))
+    out = np.full((h, w + 1), w, dtype=np.int32)
+    out[:, :w] = np.minimum.accumulate(cols[:, ::-1], axis=1)[:, ::-1]
+    return out
+
+
 @numba.njit(inline="always")
-def _pose_hits(occ, ox, oy, res, px, py, c, s, a, b):  # pragma: no cover - compiled
+def _pose_hits(occ, nxt, ox, oy, res, px, py, c, s, a, b):  # pragma: no cover - compiled
     """Exact SAT test of one rectangle pose against every occupied cell under its bounding box."""
     h = 0.5 * res
     ac, as_ = abs(c), abs(s)
@@ -99,22 +115,17 @@ def _pose_hits(occ, ox, oy, res, px, py, c, s, a, b):  # pragma: no cover - comp
         dy = oy + (iy + 0.5) * res - py
         if abs(dy) > h + ey:
             continue
-        for ix in range(x0, x1 + 1):
-            if occ[iy, ix] == 0:
-                continue
+        ix = nxt[iy, x0]
+        while ix <= x1:
             dx = ox + (ix + 0.5) * res - px
-            if abs(dx) > h + ex:
-                continue
-            if abs(dx * c + dy * s) > eu:
-                continue
-            if abs(-dx * s + dy * c) > ev:
-                continue
-            return True
+            if abs(dx) <= h + ex and abs(dx * c + dy * s) <= eu and abs(-dx * s + dy * c) <= ev:
+                return True
+            ix = nxt[iy, ix + 1]
     return False
 
 
 @numba.njit(cache=True, nogil=True)
-def first_collisions(xs, ys, yaws, occ, dist_m, ox, oy, res, a, b, first_hit,
+def first_collisions(xs, ys, yaws, occ, nxt, dist_m, ox, oy, res, a, b, first_hit,
                      pose_dist):  # pragma: no cover - compiled
     """For each rollout k: ``first_hit[k]`` = index of its first colliding pose (-1 if none) and
     ``pose_dist[k, t]`` = the obstacle distance at pose t's centre (cell lookup; 0 from the first collision on)."""
@@ -138,7 +149,8 @@ def first_collisions(xs, ys, yaws, occ, dist_m, ox, oy, res, a, b, first_hit,
             pose_dist[k, t] = d
             if d > far:
                 continue
-            if d < near or _pose_hits(occ, ox, oy, res, px, py, math.cos(yaws[k, t]), math.sin(yaws[k, t]), a, b):
+            if d < near or _pose_hits(occ, nxt, ox, oy, res, px, py, math.cos(yaws[k, t]), math.sin(yaws[k, t]),
+                                      a, b):
                 first_hit[k] = t
                 pose_dist[k, t] = 0.0
                 break
@@ -151,7 +163,7 @@ def check_rollouts(window: ObstacleWindow, xs: np.ndarray, ys: np.ndarray, yaws:
     first_hit = np.empty(k, dtype=np.int64)
     pose_dist = np.zeros(xs.shape, dtype=np.float64)
     first_collisions(np.ascontiguousarray(xs), np.ascontiguousarray(ys), np.ascontiguousarray(yaws), window.occ,
-                     window.dist_m, window.origin_x_m, window.origin_y_m, window.resolution_m, half_length_m,
+                     window.next_occ, window.dist_m, window.origin_x_m, window.origin_y_m, window.resolution_m, half_length_m,
                      half_width_m, first_hit, pose_dist)
     return first_hit, pose_dist
 
@@ -159,10 +171,10 @@ def check_rollouts(window: ObstacleWindow, xs: np.ndarray, ys: np.ndarray, yaws:
 def pose_collides(window: ObstacleWindow, x_m: float, y_m: float, yaw_rad: float, half_length_m: float,
                   half_width_m: float) -> bool:
     """The exact test for one pose (no distance shortcut)."""
-    return bool(_pose_hits_py(window.occ, window.origin_x_m, window.origin_y_m, window.resolution_m, x_m, y_m,
+    return bool(_pose_hits_py(window.occ, window.next_occ, window.origin_x_m, window.origin_y_m, window.resolution_m, x_m, y_m,
                               math.cos(yaw_rad), math.sin(yaw_rad), half_length_m, half_width_m))
 
 
 @numba.njit(cache=True)
-def _pose_hits_py(occ, ox, oy, res, px, py, c, s, a, b):  # pragma: no cover - compiled
-    return _pose_hits(occ, ox, oy, res, px, py, c, s, a, b)
+def _pose_hits_py(occ, nxt, ox, oy, res, px, py, c, s, a, b):  # pragma: no cover - compiled
+    return _pose_hits(occ, nxt, ox, oy, res, px, py, c, s, a, b)

@@ -19,6 +19,7 @@ from ...frames import wrap_angle
 from .base import CriticContext, CriticResult
 
 MIN_PURSUIT_M = 0.10
+SEGMENT_M = 0.20          # the local path's polyline for distances: corners are cut by at most ~1 cm
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,14 @@ def _segment_d2(px: np.ndarray, py: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return qx * qx + qy * qy
 
 
+def _decimate(pts: np.ndarray, spacing_m: float) -> np.ndarray:
+    """Every point ~SEGMENT_M apart, and the last: distances to segments need few of them (a 4x cheaper cycle)."""
+    step = max(1, int(round(SEGMENT_M / spacing_m)))
+    if len(pts) <= step + 1:
+        return pts
+    return np.concatenate((pts[::step], pts[-1:])) if (len(pts) - 1) % step else pts[::step]
+
+
 class PathAlignmentCritic:
     name = "path_alignment"
 
@@ -65,7 +74,7 @@ class PathAlignmentCritic:
         pts = ctx.local_path.points                                   # (M, 2)
         px = r.x_m[:, idx, None]                                      # (K, S, 1)
         py = r.y_m[:, idx, None]
-        dist = np.sqrt(_segment_d2(px, py, pts).min(axis=2)).mean(axis=1)
+        dist = np.sqrt(_segment_d2(px, py, _decimate(pts, ctx.local_path.spacing_m)).min(axis=2)).mean(axis=1)
         dx = r.x_m[:, -1, None] - pts[None, :, 0]                     # (K, M) rollout ends to path points
         dy = r.y_m[:, -1, None] - pts[None, :, 1]
         ahead = int(np.ceil(self.config.heading_lookahead_m / ctx.local_path.spacing_m))
