@@ -78,9 +78,11 @@ def bench_map_update(scene: MapBenchScene, reps: int = 200, config: MappingConfi
     return out
 
 
-def path_length_m(odometry: Sequence[Pose2D], t0: float = -math.inf, t1: float = math.inf) -> float:
-    xy = np.array([(p.x_m, p.y_m) for p in odometry if t0 <= p.stamp_s <= t1], dtype=np.float64).reshape(-1, 2)
-    return float(np.hypot(*np.diff(xy, axis=0).T).sum()) if len(xy) > 1 else 0.0
+def path_length_m(poses: PoseBuffer, odometry: Sequence[Pose2D], t0: float, t1: float) -> float:
+    """Distance travelled between t0 and t1 (interpolated at both ends)."""
+    inner = [p.stamp_s for p in odometry if t0 < p.stamp_s < t1]
+    xs, ys, _ = poses.at_many(np.array([t0, *inner, t1], dtype=np.float64))
+    return float(np.hypot(np.diff(xs), np.diff(ys)).sum())
 
 
 def information_gain(scans: Sequence[Revolution | PlanarScan], odometry: Sequence[Pose2D],
@@ -100,7 +102,7 @@ def information_gain(scans: Sequence[Revolution | PlanarScan], odometry: Sequenc
         out[f"{mode}_entropy_drop_bits"] = drop
         out[f"{mode}_skipped"] = sum(stage.skipped.values())
     start = scans[0].start_s if scans and isinstance(scans[0], Revolution) else (scans[0].stamp_s if scans else 0)
-    path = path_length_m(odometry, start, scans[-1].stamp_s) if scans else 0.0
+    path = path_length_m(poses, odometry, start, scans[-1].stamp_s) if scans else 0.0
     out["path_m"] = path
     for mode in ("full", "semi"):
         out[f"{mode}_known_cells_per_m"] = out[f"{mode}_known_cells"] / path if path > 0 else math.nan
