@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import heapq
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -141,6 +142,25 @@ def test_pruned_path_stays_clear_and_shorter():
         t = np.linspace(0, 1, 200)[:, None]
         iy, ix = snap.geometry.cells_of(a + t * (b - a))
         assert not snap.lethal[iy, ix].any()
+
+
+def test_pruning_does_not_cut_through_the_inflation_ramp():
+    # a wall with a free end: the cost-aware path rounds the end at a distance; a shortcut hugging the wall's
+    # end would be shorter but costlier, and pruning must not take it
+    tri = np.full((80, 80), FREE, np.uint8)
+    tri[0:50, 40] = OCCUPIED
+    snap = make_snapshot(tri)
+    config = PlannerConfig(cost_weight=10.0)
+    raw = plan(snap, (0.5, 0.5), (3.5, 0.5), replace(config, prune=False))
+    pruned = plan(snap, (0.5, 0.5), (3.5, 0.5), config)
+
+    def worst_cost(xy):
+        pts = np.concatenate([a + np.linspace(0, 1, 100)[:, None] * (b - a) for a, b in zip(xy, xy[1:])])
+        iy, ix = snap.geometry.cells_of(pts)
+        return int(snap.cost[iy, ix].max())
+
+    assert worst_cost(pruned.xy_m) <= worst_cost(raw.xy_m)
+    assert len(pruned.xy_m) < len(raw.xy_m)
 
 
 def test_segment_clear_checks_both_cells_at_a_corner():

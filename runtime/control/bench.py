@@ -17,21 +17,10 @@ from ..messages import Path, Pose2D
 from ..robot import RobotGeometry
 from .config import ControllerConfig
 from .controller import DwaController
-from .footprint import ObstacleWindow, check_rollouts, pose_collides
+from .footprint import warm_up
 from .local_path import resample
 
 BENCH_SPEED_MPS = 0.6
-
-
-def warm_up() -> None:
-    """Compile (or load from the on-disk cache) the footprint kernels."""
-    occ = np.zeros((9, 9), dtype=np.uint8)
-    occ[0, 0] = 1
-    window = ObstacleWindow(occ=occ, dist_m=np.zeros((9, 9), np.float32), origin_x_m=0.0, origin_y_m=0.0,
-                            resolution_m=0.05)
-    xs = np.full((1, 1), 0.2)
-    check_rollouts(window, xs, xs, xs, 0.05, 0.05)
-    pose_collides(window, 0.2, 0.2, 0.0, 0.05, 0.05)
 
 
 def bench_poses(path: Path, n: int) -> list[Pose2D]:

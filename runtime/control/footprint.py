@@ -178,3 +178,14 @@ def pose_collides(window: ObstacleWindow, x_m: float, y_m: float, yaw_rad: float
 @numba.njit(cache=True)
 def _pose_hits_py(occ, nxt, ox, oy, res, px, py, c, s, a, b):  # pragma: no cover - compiled
     return _pose_hits(occ, nxt, ox, oy, res, px, py, c, s, a, b)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's on-disk cache) the footprint kernels; call once at start-up."""
+    occ = np.zeros((9, 9), dtype=np.uint8)
+    occ[0, 0] = 1
+    window = ObstacleWindow(occ=occ, dist_m=np.zeros((9, 9), np.float32), origin_x_m=0.0, origin_y_m=0.0,
+                            resolution_m=0.05)
+    xs = np.full((1, 1), 0.2)
+    check_rollouts(window, xs, xs, xs, 0.05, 0.05)
+    pose_collides(window, 0.2, 0.2, 0.0, 0.05, 0.05)
