@@ -1,0 +1,222 @@
+"""The decision loop: map -> explorer -> A* -> DWA, with the goal's life cycle kept in one place.
+
+``Autonomy`` is a stage. The app hands it poses (odometry), scans (revolutions or planar scans) and ``now``; it
+returns velocity commands. Nothing here reads a clock, opens a socket or sleeps, so the robot, the lock-step
+simulator and replay drive the same object. Only the *cost* of a decision is measured with ``perf_counter``
+(profiling, never control).
+
+A goal ends in exactly one way, and the explorer is told which:
+- ``reached``: the robot is within ``goal_tolerance_m``;
+- ``failed``: A* found no path, DWA found no legal trajectory for ``blocked_cycles_to_fail`` cycles, or the robot
+  made no progress along the path for ``progress_timeout_s`` (the explorer blacklists it);
+- ``preempted``: the explorer itself chose another goal (never a failure).
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import positive
+from .control.controller import DwaController
+from .explore.base import Explorer
+from .mapping.pose_buffer import PoseBuffer
+from .mapping.snapshot import MapSnapshot
+from .mapping.stage import MapStage, MapUpdate
+from .messages import Done, Event, Goal, Path, PlanarScan, Pose2D, Revolution, Severity, VelocityCommand
+from .planning.astar import AStarPlanner
+from .planning.failures import PlanningFailure
+
+
+@dataclass(frozen=True)
+class AutonomyConfig:
+    """How often the loop re-decides and when a goal counts as reached or failed (TOML ``[autonomy]``)."""
+    recheck_period_s: float = 1.0      # ask the explorer again this often even while a goal is active
+    replan_period_s: float = 1.0       # refresh the A* path against the growing map this often
+    goal_tolerance_m: float = 0.35     # a goal this close counts as reached
+    progress_timeout_s: float = 25.0   # no 0.2 m of progress along the path in this long -> failed
+    progress_step_m: float = 0.2
+    blocked_cycles_to_fail: int = 40   # DWA with no legal trajectory this many cycles in a row -> failed
+    max_decisions_per_update: int = 4  # failed goals are re-decided at once, but only this often per scan
+
+    def __post_init__(self) -> None:
+        for name in ("recheck_period_s", "replan_period_s", "goal_tolerance_m", "progress_timeout_s",
+                     "progress_step_m"):
+            positive(name, getattr(self, name))
+        if self.blocked_cycles_to_fail < 1 or self.max_decisions_per_update < 1:
+            raise ValueError("blocked_cycles_to_fail and max_decisions_per_update must be >= 1")
+
+
+@dataclass(frozen=True)
+class Decision:
+    """One explorer call that produced something (a goal or done), for the benchmark's decision times."""
+    stamp_s: float
+    ms: float
+    result: str          # "goal" | "done"
+
+
+class Autonomy:
+    def __init__(self, map_stage: MapStage, explorer: Explorer, planner: AStarPlanner, controller: DwaController,
+                 config: AutonomyConfig = AutonomyConfig()) -> None:
+        self.map = map_stage
+        self.explorer = explorer
+        self.planner = planner
+        self.controller = controller
+        self.config = config
+        self.poses = PoseBuffer()
+        self.snapshot: MapSnapshot | None = None
+        self.goal: Goal | None = None
+        self.path: Path | None = None
+        self.done: Done | None = None
+        self.decisions: list[Decision] = []
+        self.outcomes: Counter[str] = Counter()
+        self.travelled_m = 0.0
+        self._last_xy: tuple[float, float] | None = None
+        self._last_decide_s = -math.inf
+        self._last_plan_s = -math.inf
+        self._progress = (math.inf, -math.inf)    # (best remaining path length, when it was reached)
+        self._blocked_cycles = 0
+        self._events: list[Event] = []
+
+    # ------------------------------------------------------------------ inputs
+    def add_pose(self, pose: Pose2D) -> None:
+        if self.poses.add(pose):
+            xy = (pose.x_m, pose.y_m)
+            if self._last_xy is not None:
+                self.travelled_m += math.hypot(xy[0] - self._last_xy[0], xy[1] - self._last_xy[1])
+            self._last_xy = xy
+
+    def add_scan(self, scan: Revolution | PlanarScan, now: float) -> MapUpdate:
+        update = self.map.step(scan, self.poses, now)
+        if update.stats is None or update.snapshot is None:
+            return update
+        self.snapshot = update.snapshot
+        if self.done is None:
+            self._decide_if_due(now)
+            self._replan_if_due(now)
+        return update
+
+    # ------------------------------------------------------------------ control
+    def control(self, now: float, velocity: tuple[float, float]) -> VelocityCommand:
+        zero = VelocityCommand(now, 0.0, 0.0)
+        pose = self.poses.latest
+        if self.done is not None or self.snapshot is None or pose is None or self.path is None:
+            return zero
+        command, debug = self.controller.step(self.snapshot, pose, velocity, self.path, now)
+        if debug.status == "goal_reached" or self._within_goal(pose):
+            self._finish_goal("reached", now)
+            return zero
+        if debug.status == "no_legal_trajectory":
+            self._blocked_cycles += 1
+            if self._blocked_cycles >= self.config.blocked_cycles_to_fail:
+                self._event(now, "goal_blocked", str(debug.failure))
+                self._finish_goal("failed", now)
+            return zero
+        self._blocked_cycles = 0
+        self._check_progress(pose, now)
+        return command
+
+    def take_events(self) -> list[Event]:
+        out, self._events = self._events, []
+        return out
+
+    # ------------------------------------------------------------------ goal life cycle
+    def _decide_if_due(self, now: float) -> None:
+        due = self.goal is None or now - self._last_decide_s >= self.config.recheck_period_s
+        for _ in range(self.config.max_decisions_per_update):
+            if not due or self.done is not None:
+                return
+            due = self._decide(now)
+
+    def _decide(self, now: float) -> bool:
+        """Ask the explorer; returns True when it should be asked again at once (its new goal failed)."""
+        self._last_decide_s = now
+        t0 = time.perf_counter()
+        result = self.explorer.step(self.snapshot, now, self.travelled_m)
+        ms = (time.perf_counter() - t0) * 1e3
+        if isinstance(result, Done):
+            self.decisions.append(Decision(now, ms, "done"))
+            if self.goal is not None:
+                self._report("preempted")
+            self.done, self.goal, self.path = result, None, None
+            self._event(now, "exploration_done", f"{result.reason}: {result.detail}", Severity.INFO)
+            return False
+        if result is None:
+            return False
+        self.decisions.append(Decision(now, ms, "goal"))
+        if self.goal is not None and self._same_goal(result):
+            return False
+        if self.goal is not None:
+            self._report("preempted")
+        self.goal = result
+        self._progress = (math.inf, now)
+        self._blocked_cycles = 0
+        self.controller.reset()
+        return not self._plan(now)
+
+    def _replan_if_due(self, now: float) -> None:
+        if self.goal is not None and now - self._last_plan_s >= self.config.replan_period_s:
+            if not self._plan(now):
+                self._decide_if_due(now)
+
+    def _plan(self, now: float) -> bool:
+        pose = self.poses.latest
+        if pose is None or self.goal is None or self.snapshot is None:
+            return False
+        self._last_plan_s = now
+        try:
+            self.path = self.planner.plan(self.snapshot, (pose.x_m, pose.y_m), (self.goal.x_m, self.goal.y_m))
+            return True
+        except PlanningFailure as exc:
+            self._event(now, "plan_failed", f"{type(exc).__name__}: {exc}")
+            self._finish_goal("failed", now)
+            return False
+
+    def _finish_goal(self, outcome: str, now: float) -> None:
+        if self.goal is None:
+            return
+        self._report(outcome)
+        self.goal, self.path = None, None
+        self._last_decide_s = -math.inf          # decide again on the next map update
+
+    def _report(self, outcome: str) -> None:
+        self.outcomes[outcome] += 1
+        self.explorer.report(self.goal, outcome)
+
+    def _check_progress(self, pose: Pose2D, now: float) -> None:
+        remaining = self._remaining_m(pose)
+        best, since = self._progress
+        if remaining < best - self.config.progress_step_m:
+            self._progress = (remaining, now)
+        elif now - since > self.config.progress_timeout_s:
+            self._event(now, "goal_no_progress", f"{remaining:.2f} m left after {now - since:.0f} s")
+            self._finish_goal("failed", now)
+
+    def _remaining_m(self, pose: Pose2D) -> float:
+        """Path length still to go: from the robot's nearest point on the path to its end."""
+        if self.path is None or len(self.path.xy_m) < 2:
+            return 0.0 if self.goal is None else math.hypot(self.goal.x_m - pose.x_m, self.goal.y_m - pose.y_m)
+        xy = np.asarray(self.path.xy_m, dtype=np.float64)
+        a, b = xy[:-1], xy[1:]
+        ab = b - a
+        seg = np.hypot(ab[:, 0], ab[:, 1])
+        t = np.clip(((pose.x_m - a[:, 0]) * ab[:, 0] + (pose.y_m - a[:, 1]) * ab[:, 1]) / np.maximum(seg**2, 1e-12),
+                    0.0, 1.0)
+        d = np.hypot(a[:, 0] + t * ab[:, 0] - pose.x_m, a[:, 1] + t * ab[:, 1] - pose.y_m)
+        k = int(np.argmin(d))
+        return float(d[k] + (1.0 - t[k]) * seg[k] + seg[k + 1:].sum())
+
+    def _goal_distance_m(self, pose: Pose2D) -> float:
+        return math.hypot(self.goal.x_m - pose.x_m, self.goal.y_m - pose.y_m) if self.goal is not None else 0.0
+
+    def _within_goal(self, pose: Pose2D) -> bool:
+        return self._goal_distance_m(pose) <= self.config.goal_tolerance_m
+
+    def _same_goal(self, goal: Goal) -> bool:
+        return math.hypot(goal.x_m - self.goal.x_m, goal.y_m - self.goal.y_m) < 0.01
+
+    def _event(self, now: float, kind: str, detail: str, severity: Severity = Severity.WARNING) -> None:
+        self._events.append(Event(now, "autonomy", kind, detail, severity))
