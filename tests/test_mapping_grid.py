@@ -21,9 +21,8 @@ def beams_of(scan, pose=(0.0, 0.0, 0.0), mode="full"):
     use = hit | scan.no_return if mode == "full" else hit
     r = np.where(hit, scan.ranges_m, scan.max_range_m)[use]
     a = scan.angles_rad[use] + pose[2]
-    origins = np.tile([pose[0], pose[1]], (len(r), 1))
-    ends = origins + r[:, None] * np.stack([np.cos(a), np.sin(a)], axis=1)
-    return origins, ends, hit[use]
+    ox, oy = np.full(len(r), pose[0]), np.full(len(r), pose[1])
+    return ox, oy, ox + r * np.cos(a), oy + r * np.sin(a), hit[use]
 
 
 def truth_wall_cells(grid: LogOddsGrid, truth) -> np.ndarray:
@@ -51,8 +50,8 @@ def test_wall_appears_where_the_scan_hit():
     dist = truth_wall_cells(grid, truth)
     assert dist[occupied].max() <= 1.0                # every occupied cell is on (or touching) a true wall
     # the cell each hit beam ended in is occupied
-    origins, ends, hit = beams_of(scan, (0.3, -0.2, 0.0))
-    iy, ix = grid.geometry.cells_of(ends[hit])
+    _, _, ex, ey, hit = beams_of(scan, (0.3, -0.2, 0.0))
+    iy, ix = grid.geometry.cells_of(np.stack([ex[hit], ey[hit]], axis=1))
     assert (grid.tri[iy, ix] == OCCUPIED).all()
     # free space between robot and walls, none beyond them
     cy, cx = grid.geometry.cell_of(0.3, -0.2)
@@ -160,9 +159,8 @@ def test_hit_wins_over_a_crossing_miss_in_one_scan():
     grid = LogOddsGrid(MappingConfig(initial_size_m=4.0))
     g = grid.geometry
     # beam A ends (hit) at (1.025, 0.025); beam B passes through that cell on its way to (2, 0) as a no-return
-    origins = np.zeros((2, 2)) + 0.025
-    ends = np.array([[1.025, 0.025], [2.025, 0.025]])
-    grid.integrate(origins, ends, np.array([True, False]))
+    o = np.full(2, 0.025)
+    grid.integrate(o, o, np.array([1.025, 2.025]), np.array([0.025, 0.025]), np.array([True, False]))
     iy, ix = g.cell_of(1.025, 0.025)
     assert grid.tri[iy, ix] == OCCUPIED
     assert grid.logodds[iy, ix] == pytest.approx(MappingConfig().l_hit, rel=1e-6)
@@ -173,9 +171,9 @@ def test_hit_wins_over_a_crossing_miss_in_one_scan():
 def test_clamping_bounds_the_log_odds():
     cfg = MappingConfig(initial_size_m=4.0)
     grid = LogOddsGrid(cfg)
-    o, e = np.array([[0.025, 0.025]]), np.array([[1.025, 0.025]])
+    o = np.array([0.025])
     for _ in range(30):
-        grid.integrate(o, e, np.array([True]))
+        grid.integrate(o, o, np.array([1.025]), o, np.array([True]))
     iy, ix = grid.geometry.cell_of(1.025, 0.025)
     assert grid.logodds[iy, ix] == np.float32(cfg.l_max)
     assert grid.logodds[iy, ix - 5] == np.float32(cfg.l_min)

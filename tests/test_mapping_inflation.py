@@ -105,3 +105,31 @@ def test_snapshot_from_tri_fills_every_field():
     assert np.isinf(snap.reach_m[:, 41:]).all()
     assert np.isfinite(snap.reach_m[30, 10])
     assert math.isinf(snap.reach_m[30, 40 - 6])    # lethal, 6 cells from the wall
+
+
+@pytest.mark.parametrize("unknown_is_lethal", [False, True])
+def test_incremental_changes_equal_full_recompute(unknown_is_lethal):
+    rng = np.random.default_rng(21)
+    tri = np.full((90, 110), FREE, dtype=np.uint8)
+    tri[rng.random(tri.shape) < 0.01] = OCCUPIED
+    tri[:, :15] = UNKNOWN
+    layers = PlanningLayers(tri, RES, RADII, unknown_is_lethal)
+    for step in range(4):
+        new = tri.copy()
+        patch = new[20 + 10 * step:50 + 10 * step, 10:60]
+        roll = rng.random(patch.shape)
+        patch[roll < 0.03] = OCCUPIED                  # new obstacles
+        patch[(roll > 0.5) & (patch == OCCUPIED)] = FREE  # and some that go away
+        patch[(roll > 0.97)] = UNKNOWN
+        cells = np.flatnonzero(new != tri)
+        old = tri.ravel()[cells].copy()
+        before_pass = layers.passable.copy()
+        box = layers.apply_changes(new, cells, old, len(cells))
+        tri = new
+        full = PlanningLayers(tri, RES, RADII, unknown_is_lethal)
+        np.testing.assert_array_equal(layers.lethal, full.lethal)
+        np.testing.assert_array_equal(layers.cost, full.cost)
+        np.testing.assert_array_equal(layers.passable, full.passable)
+        ys, xs = np.nonzero(before_pass != layers.passable)
+        assert len(ys) > 0
+        assert ys.min() >= box[0] and ys.max() < box[1] and xs.min() >= box[2] and xs.max() < box[3]

@@ -11,7 +11,8 @@ import numpy as np
 
 from .config import MappingConfig
 from .mapio import FREE, OCCUPIED, UNKNOWN
-from .raycast_update import (B_X0, B_X1, B_Y0, B_Y1, S_CHANGED, S_DH, S_KNOWN_DELTA, S_TOUCHED, UpdateResult,
+from .raycast_update import (B_X0, B_X1, B_Y0, B_Y1, S_CHANGED, S_DH, S_KNOWN_DELTA, S_TOUCHED, S_TRI_CHANGED,
+                             UpdateResult,
                              empty_box, integrate_beams, steps_bound)
 from .snapshot import GridGeometry
 
@@ -33,8 +34,9 @@ class LogOddsGrid:
         self.tri = np.full(shape, UNKNOWN, dtype=np.uint8)
         self._stamp = np.zeros(shape, dtype=np.int32)
         self._mark = 0
-        self._cells = np.empty(1 << 16, dtype=np.int64)     # the cells one scan touches (reused buffer)
+        self._alloc_buffers(1 << 16)
         self.known_cells = 0
+        self._n_tri = 0
         self._params = np.array([config.l_min, config.l_max, config.l_occupied, config.l_free, config.l_hit,
                                  config.l_miss], dtype=np.float32)
 
@@ -85,33 +87,46 @@ class LogOddsGrid:
                                      g.height + sum(pad_y), g.width + sum(pad_x))
 
     # ---------------------------------------------------------------- update
-    def integrate(self, origins_xy: np.ndarray, ends_xy: np.ndarray, hit: np.ndarray) -> UpdateResult:
-        """One scan's beams in odom metres: (N, 2) origins, (N, 2) end points, hit[N] (False = no-return beam
-        cut at the effective range). Grows the grid to hold them first."""
-        origins_xy = np.asarray(origins_xy, dtype=np.float64).reshape(-1, 2)
-        ends_xy = np.asarray(ends_xy, dtype=np.float64).reshape(-1, 2)
-        hit = np.ascontiguousarray(hit, dtype=np.bool_)
-        if origins_xy.shape[0] == 0:
-            return UpdateResult(0.0, 0, 0, 0, (0, 0, 0, 0), 0)
-        both = np.concatenate([origins_xy, ends_xy])
-        lo, hi = both.min(axis=0), both.max(axis=0)
-        self.ensure_contains(lo[0], lo[1], hi[0], hi[1])
+    def integrate(self, ox: np.ndarray, oy: np.ndarray, ex: np.ndarray, ey: np.ndarray,
+                  hit: np.ndarray) -> UpdateResult:
+        """One scan's beams in odom metres: origins (ox, oy), end points (ex, ey), hit (False = a no-return beam
+        cut at the effective range); 1-D arrays of one length. Grows the grid to hold them first."""
+        ox, oy, ex, ey = (np.asarray(v, dtype=np.float64).ravel() for v in (ox, oy, ex, ey))
+        hit = np.ascontiguousarray(hit, dtype=np.bool_).ravel()
+        self._n_tri = 0
+        if ox.shape[0] == 0:
+            return UpdateResult(0.0, 0, 0, 0, 0, (0, 0, 0, 0), 0)
+        self.ensure_contains(min(ox.min(), ex.min()), min(oy.min(), ey.min()),
+                             max(ox.max(), ex.max()), max(oy.max(), ey.max()))
         g = self.geometry
-        y0, x0 = g.cells_of(origins_xy)
-        y1, x1 = g.cells_of(ends_xy)
-        self._next_mark()
-        stats = np.zeros(4, dtype=np.float64)
-        box = empty_box()
+        inv = 1.0 / g.resolution_m
+        x0 = np.floor((ox - g.origin_x_m) * inv).astype(np.int64)
+        y0 = np.floor((oy - g.origin_y_m) * inv).astype(np.int64)
+        x1 = np.floor((ex - g.origin_x_m) * inv).astype(np.int64)
+        y1 = np.floor((ey - g.origin_y_m) * inv).astype(np.int64)
         need = steps_bound(y0, x0, y1, x1)
         if self._cells.shape[0] < need:
-            self._cells = np.empty(max(need, 2 * self._cells.shape[0]), dtype=np.int64)
+            self._alloc_buffers(max(need, 2 * self._cells.shape[0]))
+        self._next_mark()
+        stats = np.zeros(5, dtype=np.float64)
+        box = empty_box()
         integrate_beams(self.logodds, self.tri, self._stamp, self._mark, y0, x0, y1, x1, hit, self._params,
-                        stats, box, self._cells)
+                        stats, box, self._cells, self._tri_cells, self._tri_old)
+        self._n_tri = int(stats[S_TRI_CHANGED])
         self.known_cells += int(stats[S_KNOWN_DELTA])
         tri_box = (int(box[B_Y0]), int(box[B_Y1]), int(box[B_X0]), int(box[B_X1])) if box[B_Y1] >= 0 else (0, 0, 0, 0)
         return UpdateResult(delta_entropy_bits=float(stats[S_DH]), cells_touched=int(stats[S_TOUCHED]),
                             cells_changed=int(stats[S_CHANGED]), known_delta=int(stats[S_KNOWN_DELTA]),
-                            tri_box=tri_box, beams=int(hit.shape[0]))
+                            tri_changed=self._n_tri, tri_box=tri_box, beams=int(hit.shape[0]))
+
+    def tri_changes(self) -> tuple[np.ndarray, np.ndarray]:
+        """(flat cell indices, previous tri states) of the cells the last ``integrate`` changed."""
+        return self._tri_cells[:self._n_tri], self._tri_old[:self._n_tri]
+
+    def _alloc_buffers(self, n: int) -> None:
+        self._cells = np.empty(n, dtype=np.int64)        # the cells one scan touches (reused buffers)
+        self._tri_cells = np.empty(n, dtype=np.int64)
+        self._tri_old = np.empty(n, dtype=np.uint8)
 
     def _next_mark(self) -> None:
         self._mark += 1

@@ -21,6 +21,7 @@ import math
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 
 from ..robot import RobotGeometry
@@ -53,53 +54,149 @@ def obstacle_distance_m(tri: np.ndarray, resolution_m: float) -> np.ndarray:
     return dist * np.float32(resolution_m)
 
 
-def layers_from_distance(tri: np.ndarray, dist_m: np.ndarray, radii: InflationRadii,
-                         unknown_is_lethal: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(lethal, cost, passable) for cells with known distances; all arrays shaped like ``tri``."""
-    near = dist_m <= np.float32(radii.lethal_m)
-    unknown = tri == UNKNOWN
-    lethal = near | unknown if unknown_is_lethal else near
-    span = max(radii.ramp_m - radii.lethal_m, 1e-9)
-    ramp = np.clip((np.float32(radii.ramp_m) - dist_m) * np.float32(MAX_RAMP_COST / span), 0, MAX_RAMP_COST)
-    cost = np.rint(ramp).astype(np.uint8)
-    cost[unknown] = UNKNOWN_COST
-    cost[near] = LETHAL_COST
-    passable = (tri == FREE) & ~lethal
-    return lethal, cost, passable
+def _square_cells(tri: np.ndarray, far: int) -> np.ndarray:
+    """int32 squared distance in cells to the nearest OCCUPIED cell, capped at ``far``. Distances between cell
+    centres are square roots of integers, so rounding the square of the (float32) transform is exact."""
+    src = np.where(tri == OCCUPIED, 0, 1).astype(np.uint8)
+    d = cv2.distanceTransform(src, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return np.minimum(np.rint(np.minimum(d, far) ** 2), far).astype(np.int32)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _refresh(trif, d2f, lethalf, costf, passf, c, lethal_lut, ramp_lut, unknown_is_lethal):  # pragma: no cover
+    """Recompute one cell's layers from its tri state and squared distance; True if ``passable`` changed."""
+    d2 = d2f[c]
+    t = trif[c]
+    near = lethal_lut[d2]
+    unknown = t == UNKNOWN
+    lethal = near or (unknown and unknown_is_lethal)
+    if near:
+        cost = LETHAL_COST
+    elif unknown:
+        cost = UNKNOWN_COST
+    else:
+        cost = ramp_lut[d2]
+    lethalf[c] = lethal
+    costf[c] = cost
+    passable = t == FREE and not lethal
+    if passable != passf[c]:
+        passf[c] = passable
+        return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
+def _apply_changes(trif, d2f, lethalf, costf, passf, h, w, cells, old, n, off_dy, off_dx, off_d2, lethal_lut,
+                   ramp_lut, unknown_is_lethal, box_pass, box_removed):  # pragma: no cover - compiled
+    """Cells whose tri state changed: a new obstacle stamps its disc of squared distances (lowering only), every
+    changed cell refreshes its own layers, and cells that stopped being obstacles are boxed for a recompute."""
+    for i in range(n):
+        c = cells[i]
+        y = c // w
+        x = c - y * w
+        now_occ = trif[c] == OCCUPIED
+        was_occ = old[i] == OCCUPIED
+        if now_occ and not was_occ:
+            for j in range(off_d2.shape[0]):
+                yy = y + off_dy[j]
+                xx = x + off_dx[j]
+                if 0 <= yy < h and 0 <= xx < w:
+                    nb = yy * w + xx
+                    if off_d2[j] < d2f[nb]:
+                        d2f[nb] = off_d2[j]
+                        if _refresh(trif, d2f, lethalf, costf, passf, nb, lethal_lut, ramp_lut, unknown_is_lethal):
+                            box_pass[0] = min(box_pass[0], yy)
+                            box_pass[1] = max(box_pass[1], yy + 1)
+                            box_pass[2] = min(box_pass[2], xx)
+                            box_pass[3] = max(box_pass[3], xx + 1)
+        elif was_occ and not now_occ:
+            box_removed[0] = min(box_removed[0], y)
+            box_removed[1] = max(box_removed[1], y + 1)
+            box_removed[2] = min(box_removed[2], x)
+            box_removed[3] = max(box_removed[3], x + 1)
+        if _refresh(trif, d2f, lethalf, costf, passf, c, lethal_lut, ramp_lut, unknown_is_lethal):
+            box_pass[0] = min(box_pass[0], y)
+            box_pass[1] = max(box_pass[1], y + 1)
+            box_pass[2] = min(box_pass[2], x)
+            box_pass[3] = max(box_pass[3], x + 1)
 
 
 class PlanningLayers:
-    """lethal / cost / passable for a whole grid, kept up to date window by window."""
+    """lethal / cost / passable for a whole grid, kept up to date incrementally.
+
+    The state is the squared distance (cells) to the nearest obstacle, capped just beyond the ramp radius. A cell
+    that becomes OCCUPIED stamps its disc (numba: ~220 cells, lowering only); a cell that stops being OCCUPIED
+    can raise distances, which needs a real recompute: the OpenCV distance transform on its padded box. Layers
+    come from the distance through lookup tables, so the incremental and the full paths agree bit for bit."""
 
     def __init__(self, tri: np.ndarray, resolution_m: float, radii: InflationRadii,
                  unknown_is_lethal: bool = False) -> None:
         self.resolution_m = resolution_m
         self.radii = radii
         self.unknown_is_lethal = unknown_is_lethal
+        self._far = int(math.floor((radii.ramp_m / resolution_m) ** 2)) + 1
+        d = np.sqrt(np.arange(self._far + 1, dtype=np.float64)) * resolution_m
+        self._lethal_lut = d <= radii.lethal_m
+        span = max(radii.ramp_m - radii.lethal_m, 1e-9)
+        ramp = np.rint(np.clip((radii.ramp_m - d) * (MAX_RAMP_COST / span), 0, MAX_RAMP_COST)).astype(np.uint8)
+        ramp[self._far] = 0
+        self._ramp_lut = ramp
+        r = int(math.ceil(radii.ramp_m / resolution_m))
+        dy, dx = np.mgrid[-r:r + 1, -r:r + 1]
+        d2 = dy * dy + dx * dx
+        keep = d2 < self._far
+        self._off = (dy[keep].astype(np.int64), dx[keep].astype(np.int64), d2[keep].astype(np.int32))
         self.rebuild(tri)
 
     @property
     def shape(self) -> tuple[int, int]:
         return self.lethal.shape
 
+    def _layers(self, tri: np.ndarray, d2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        near = self._lethal_lut[d2]
+        unknown = tri == UNKNOWN
+        lethal = near | unknown if self.unknown_is_lethal else near
+        cost = self._ramp_lut[d2]
+        cost[unknown] = UNKNOWN_COST
+        cost[near] = LETHAL_COST
+        return lethal, cost, (tri == FREE) & ~lethal
+
+    def rebuild(self, tri: np.ndarray) -> None:
+        """Recompute everything (at start, and after the grid grew: new edge cells may lie near old obstacles)."""
+        self._d2 = _square_cells(tri, self._far)
+        self.lethal, self.cost, self.passable = self._layers(tri, self._d2)
+
     def update_window(self, tri: np.ndarray, y0: int, y1: int, x0: int, x1: int) -> tuple[int, int, int, int]:
-        """Refresh after cells in [y0, y1) x [x0, x1) changed their tri state. Returns the written box."""
+        """Recompute around cells in [y0, y1) x [x0, x1) whose tri state changed. Returns the written box."""
         if y1 <= y0 or x1 <= x0:
             return y0, y0, x0, x0
         h, w = tri.shape
         pad = self.radii.pad_cells(self.resolution_m)
         iy0, iy1, ix0, ix1 = max(y0 - pad, 0), min(y1 + pad, h), max(x0 - pad, 0), min(x1 + pad, w)
         cy0, cy1, cx0, cx1 = max(iy0 - pad, 0), min(iy1 + pad, h), max(ix0 - pad, 0), min(ix1 + pad, w)
-        dist = obstacle_distance_m(tri[cy0:cy1, cx0:cx1], self.resolution_m)
-        inner = (slice(iy0 - cy0, iy1 - cy0), slice(ix0 - cx0, ix1 - cx0))
-        lethal, cost, passable = layers_from_distance(tri[iy0:iy1, ix0:ix1], dist[inner], self.radii,
-                                                      self.unknown_is_lethal)
+        d2 = _square_cells(tri[cy0:cy1, cx0:cx1], self._far)[iy0 - cy0:iy1 - cy0, ix0 - cx0:ix1 - cx0]
+        self._d2[iy0:iy1, ix0:ix1] = d2
+        lethal, cost, passable = self._layers(tri[iy0:iy1, ix0:ix1], d2)
         self.lethal[iy0:iy1, ix0:ix1] = lethal
         self.cost[iy0:iy1, ix0:ix1] = cost
         self.passable[iy0:iy1, ix0:ix1] = passable
         return iy0, iy1, ix0, ix1
 
-    def rebuild(self, tri: np.ndarray) -> None:
-        """Recompute everything (after the grid grew: rare, and new edge cells may lie near old obstacles)."""
-        dist = obstacle_distance_m(tri, self.resolution_m)
-        self.lethal, self.cost, self.passable = layers_from_distance(tri, dist, self.radii, self.unknown_is_lethal)
+    def apply_changes(self, tri: np.ndarray, cells: np.ndarray, old_states: np.ndarray,
+                      n: int) -> tuple[int, int, int, int]:
+        """The first ``n`` flat ``cells`` changed tri state (from ``old_states``). Returns a box holding every
+        cell whose ``passable`` changed (for reachability)."""
+        h, w = tri.shape
+        big = np.iinfo(np.int64).max
+        box_pass = np.array([big, -1, big, -1], dtype=np.int64)
+        box_removed = box_pass.copy()
+        _apply_changes(tri.ravel(), self._d2.ravel(), self.lethal.ravel(), self.cost.ravel(), self.passable.ravel(),
+                       h, w, cells, old_states, n, *self._off, self._lethal_lut, self._ramp_lut,
+                       self.unknown_is_lethal, box_pass, box_removed)
+        boxes = [tuple(int(v) for v in box_pass)] if box_pass[1] >= 0 else []
+        if box_removed[1] >= 0:      # obstacles that went away: distances may grow, recompute their windows
+            boxes.append(self.update_window(tri, *(int(v) for v in box_removed)))
+        if not boxes:
+            return 0, 0, 0, 0
+        return (min(b[0] for b in boxes), max(b[1] for b in boxes), min(b[2] for b in boxes),
+                max(b[3] for b in boxes))

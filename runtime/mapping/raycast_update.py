@@ -25,7 +25,7 @@ from .entropy import cell_entropy_bits
 from .mapio import FREE, OCCUPIED, UNKNOWN
 
 # out_stats slots
-S_DH, S_TOUCHED, S_CHANGED, S_KNOWN_DELTA = 0, 1, 2, 3
+S_DH, S_TOUCHED, S_CHANGED, S_KNOWN_DELTA, S_TRI_CHANGED = 0, 1, 2, 3, 4
 # out_box slots: tri-change box [y0, y1) x [x0, x1)
 B_Y0, B_Y1, B_X0, B_X1 = 0, 1, 2, 3
 
@@ -90,11 +90,13 @@ def _collect(stf, w, mark, y0s, x0s, y1s, x1s, hit, cells):  # pragma: no cover 
 
 
 @numba.njit(cache=True, nogil=True)
-def _apply(lof, trif, w, cells, n_miss, n_total, params, stats, box):  # pragma: no cover - compiled
-    """The log-odds update of listed cells with clamping, tri/known/box bookkeeping and the entropy change."""
+def _apply(lof, trif, w, cells, n_miss, n_total, params, stats, box, tri_cells, tri_old):  # pragma: no cover
+    """The log-odds update of listed cells with clamping, tri/known/box bookkeeping and the entropy change.
+    Cells whose tri state changed are listed in ``tri_cells`` with their previous state in ``tri_old``."""
     l_min, l_max, l_occ, l_free, l_hit, l_miss = params[0], params[1], params[2], params[3], params[4], params[5]
     changed = 0
     known_delta = 0
+    n_tri = 0
     dh = 0.0
     by0, by1, bx0, bx1 = box[0], box[1], box[2], box[3]
     for i in range(n_total):
@@ -110,6 +112,9 @@ def _apply(lof, trif, w, cells, n_miss, n_total, params, stats, box):  # pragma:
         before = trif[c]
         if state != before:
             trif[c] = state
+            tri_cells[n_tri] = c
+            tri_old[n_tri] = before
+            n_tri += 1
             if before == UNKNOWN:
                 known_delta += 1
             elif state == UNKNOWN:
@@ -124,20 +129,21 @@ def _apply(lof, trif, w, cells, n_miss, n_total, params, stats, box):  # pragma:
     stats[S_TOUCHED] += n_total
     stats[S_CHANGED] += changed
     stats[S_KNOWN_DELTA] += known_delta
+    stats[S_TRI_CHANGED] += n_tri
     box[0], box[1], box[2], box[3] = by0, by1, bx0, bx1
 
 
-def integrate_beams(lo, tri, stamp, mark, y0s, x0s, y1s, x1s, hit, params, stats, box, cells):
+def integrate_beams(lo, tri, stamp, mark, y0s, x0s, y1s, x1s, hit, params, stats, box, cells, tri_cells, tri_old):
     """Update ``lo``/``tri`` in place for beams (y0, x0) -> (y1, x1) in cell indices (all inside the grid).
 
     params = (l_min, l_max, l_occupied, l_free, l_hit, l_miss) as float32; ``stamp`` marks cells touched by scan
     ``mark`` (3*mark: missed, 3*mark+1: hit claimed, 3*mark+2: hit listed; anything below 3*mark is from an
-    earlier scan, so marks must increase by 1 per scan). stats/box are float64 / int64 accumulators; ``cells`` an
-    int64 buffer with room for every step of every beam (``steps_bound``). Flat indices throughout: 2-D indexing
+    earlier scan, so marks must increase by 1 per scan). stats/box are float64 / int64 accumulators; ``cells``,
+    ``tri_cells`` (int64) and ``tri_old`` (uint8) buffers with room for every step of every beam (``steps_bound``). Flat indices throughout: 2-D indexing
     with signed indices costs wrap-around checks in the hottest loop."""
     w = lo.shape[1]
     n_miss, n_total = _collect(stamp.ravel(), w, mark, y0s, x0s, y1s, x1s, hit, cells)
-    _apply(lo.ravel(), tri.ravel(), w, cells, n_miss, n_total, params, stats, box)
+    _apply(lo.ravel(), tri.ravel(), w, cells, n_miss, n_total, params, stats, box, tri_cells, tri_old)
 
 
 def steps_bound(y0s, x0s, y1s, x1s) -> int:
@@ -152,6 +158,7 @@ class UpdateResult:
     cells_touched: int             # distinct cells updated (changed or already saturated)
     cells_changed: int             # of those, cells whose log-odds changed
     known_delta: int               # change in the number of known (FREE or OCCUPIED) cells
+    tri_changed: int               # cells whose tri state changed (listed in LogOddsGrid.tri_changes)
     tri_box: tuple[int, int, int, int]   # [y0, y1) x [x0, x1) of cells whose tri state changed (empty if none)
     beams: int
 

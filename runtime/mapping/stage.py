@@ -91,17 +91,18 @@ class MapStage:
         except PoseUnavailable:
             return self._skip("pose_unavailable")
         heading = pyaw + angles
-        origins = np.stack([px, py], axis=1)
-        ends = origins + ranges[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1)
+        ex = px + ranges * np.cos(heading)
+        ey = py + ranges * np.sin(heading)
         before = self.grid.shape
-        result = self.grid.integrate(origins, ends, hit)
+        result = self.grid.integrate(px, py, ex, ey, hit)
         grew = self.grid.shape != before
         if grew:
             self.layers.rebuild(self.grid.tri)
             self._reach.rebuild(self.layers.passable)
             self._boundary = boundary_mask(self.config.boundary, self.grid.geometry)
         else:
-            box = self.layers.update_window(self.grid.tri, *result.tri_box)
+            cells, old_states = self.grid.tri_changes()
+            box = self.layers.apply_changes(self.grid.tri, cells, old_states, len(cells))
             self._reach.update(self.layers.passable, *box)
         self.updates += 1
         stats = MapUpdateStats(stamp_s=scan.stamp_s, delta_entropy_bits=result.delta_entropy_bits,
