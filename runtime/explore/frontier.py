@@ -1,0 +1,141 @@
+"""Ours: the frontier-rescue explorer (``frontier``), the paper's rescue pipeline (``rescue.py``) with the memory a
+real robot needs around it.
+
+- Blacklist: a goal reported ``failed`` (the planner/controller could not get there) excludes every candidate
+  within ``blacklist_radius_m``. A ``preempted`` goal is never a failure. A ``reached`` goal marks its
+  surroundings visited (``visited_radius_m``): a frontier still there is a pocket the sensor cannot see from
+  where the robot stood (e.g. inside the 0.3 m minimum range), and choosing it again would loop without moving.
+- Hysteresis: between reports the goal is re-checked every ``replan_period_s``; it is kept while some candidate
+  still lies within ``goal_valid_m`` of it (its frontier is not explored yet) and no other candidate is cheaper by
+  more than ``hysteresis_m``. A report (reached / failed / preempted) replans at once.
+- Termination: ``no_frontier`` (no frontier cell the robot can reach), ``all_blacklisted`` (candidates exist but
+  every one is excluded or rejected by the goal adapter), and the shared ``coverage`` / ``stuck`` / ``budget``.
+  A step with nothing reachable at all (the robot inside the inflation, or no map yet) waits instead of ending.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..mapping.snapshot import MapSnapshot
+from ..messages import Done, Goal
+from .base import Considered, check_outcome
+from .blacklist import RadiusBlacklist
+from .config import ExploreConfig
+from .goal_adapter import GoalAdapter
+from .rescue import RescueResult, rescue
+from .termination import TerminationMonitor
+
+NAME = "frontier"
+
+
+class FrontierExplorer:
+    name = NAME
+
+    def __init__(self, config: ExploreConfig | None = None, rng_seed: int = 0) -> None:
+        self.config = config or ExploreConfig()
+        self._cfg = self.config.frontier
+        self.blacklist = RadiusBlacklist(self._cfg.blacklist_radius_m)
+        self.visited = RadiusBlacklist(self._cfg.visited_radius_m)
+        self._adapter = GoalAdapter(self.config.adapter)
+        self._monitor = TerminationMonitor(self.config.termination, self._cfg.ends_on)
+        self._current: Goal | None = None
+        self._last_plan_s: float | None = None
+        self._plan_now = True
+        self._done: Done | None = None
+        self.last: Considered | None = None
+        self.last_result: RescueResult | None = None
+
+    @property
+    def current_goal(self) -> Goal | None:
+        return self._current
+
+    def step(self, snapshot: MapSnapshot, now_s: float, travelled_m: float) -> Goal | Done | None:
+        if self._done is not None:
+            return self._done
+        fired = self._monitor.check(snapshot, now_s, travelled_m)
+        if fired is not None:
+            return self._finish(now_s, *fired)
+        due = (self._plan_now or self._current is None or self._last_plan_s is None
+               or now_s - self._last_plan_s >= self._cfg.replan_period_s)
+        if not due:
+            return None
+        return self._plan(snapshot, now_s, keep_allowed=not self._plan_now)
+
+    def decide(self, snapshot: MapSnapshot, now_s: float) -> Goal | Done | None:
+        """A full rescue decision now, without hysteresis (what a report triggers; the hybrid's rescue call)."""
+        if self._done is not None:
+            return self._done
+        return self._plan(snapshot, now_s, keep_allowed=False)
+
+    def report(self, goal: Goal, outcome: str) -> None:
+        check_outcome(outcome)
+        if outcome == "failed":
+            self.blacklist.add(goal.x_m, goal.y_m)
+        elif outcome == "reached":
+            self.visited.add(goal.x_m, goal.y_m)
+        if self._current is not None and goal == self._current:
+            self._current = None
+            self._plan_now = True
+
+    # --- internals ---------------------------------------------------------------------------------------
+
+    def _plan(self, snapshot: MapSnapshot, now_s: float, keep_allowed: bool) -> Goal | Done | None:
+        self._plan_now = False
+        self._last_plan_s = now_s
+        result = rescue(snapshot, self._cfg)
+        self.last_result = result
+        view = {"stamp_s": now_s, "frontier_cells": result.cells, "clusters_xy_m": result.centres_xy_m,
+                "candidates_xy_m": result.goals_xy_m, "costs": result.cost}
+        if result.empty:
+            if not result.any_reachable:
+                self.last = Considered(status="wait", extra={"why": "nothing reachable"}, **view)
+                return None
+            return self._finish(now_s, "no_frontier", "no reachable frontier", view)
+        goals = result.goals_xy_m
+        skipped = np.full(goals.shape[0], "", dtype=object)
+        skipped[self.blacklist.mask(goals)] = "blacklisted"
+        skipped[(skipped == "") & self.visited.mask(goals)] = "visited"
+        best, best_xy = self._first_usable(snapshot, result, skipped)
+        if best < 0:
+            return self._finish(now_s, "all_blacklisted", f"{goals.shape[0]} candidates, none usable", view,
+                                skipped)
+        if keep_allowed and self._current is not None and self._keep(snapshot, result, skipped, best):
+            self.last = Considered(status="keep", skipped=tuple(skipped), chosen=best, **view)
+            return None
+        goal = Goal(stamp_s=now_s, x_m=best_xy[0], y_m=best_xy[1], source=NAME,
+                    info_gain=float(result.size_m[best]))
+        self._current = goal
+        self.last = Considered(status="goal", skipped=tuple(skipped), chosen=best, **view)
+        return goal
+
+    def _first_usable(self, snapshot: MapSnapshot, result: RescueResult, skipped: np.ndarray
+                      ) -> tuple[int, tuple[float, float] | None]:
+        for k in result.order:
+            if skipped[k]:
+                continue
+            xy = self._adapter.snap(snapshot, *result.goals_xy_m[k])
+            if xy is None:
+                skipped[k] = "rejected"
+                continue
+            return int(k), xy
+        return -1, None
+
+    def _keep(self, snapshot: MapSnapshot, result: RescueResult, skipped: np.ndarray, best: int) -> bool:
+        """Hysteresis: keep the current goal while it is still a usable frontier and nothing is clearly better."""
+        cur = self._current
+        if not self._adapter.is_safe(snapshot, cur.x_m, cur.y_m):
+            return False
+        d = np.hypot(result.goals_xy_m[:, 0] - cur.x_m, result.goals_xy_m[:, 1] - cur.y_m)
+        d[skipped != ""] = np.inf
+        k = int(np.argmin(d))
+        if not d[k] <= self._cfg.goal_valid_m:
+            return False                     # its frontier has been explored (or excluded)
+        return not result.cost[best] < result.cost[k] - self._cfg.hysteresis_m
+
+    def _finish(self, now_s: float, reason: str, detail: str, view: dict | None = None,
+                skipped: np.ndarray | None = None) -> Done:
+        self._done = Done(stamp_s=now_s, reason=reason, detail=detail)
+        view = view or {"stamp_s": now_s}
+        self.last = Considered(status=f"done:{reason}", skipped=tuple(skipped) if skipped is not None else (),
+                               **view)
+        return self._done

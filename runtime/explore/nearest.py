@@ -1,0 +1,129 @@
+"""Yamauchi's frontier-based exploration (1997): go to the nearest accessible, unvisited frontier.
+
+- Frontier cells: reachable cells (FREE, outside the inflation, connected to the robot) with an unknown
+  8-neighbour, raw (no denoising); frontier regions: their 8-connected groups of at least the robot's size
+  (``min_region_m``, the Scout-Mini's 0.58 m width).
+- Nearest by path: a region's distance is the smallest ``reach_m`` over its cells (path distance from the map
+  stage, not a straight line); the nearest region wins.
+- Goal: the region's centroid through the shared goal adapter; if the adapter rejects it (a curved frontier's
+  centroid can lie far from any reachable cell), the region's cell nearest its centroid.
+- Replanning happens on arrival or failure only (``replan_period_s`` = 0), as in the original, where the robot
+  senses and detects frontiers again after reaching each one. A reached goal marks its surroundings visited
+  ("unvisited frontier"), a failed one inaccessible; both exclude regions whose goal falls within their radius.
+- Ends on ``no_frontier`` / ``all_blacklisted``, and on the shared ``stuck`` / ``budget``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..mapping.snapshot import MapSnapshot
+from ..messages import Done, Goal
+from .base import Considered, check_outcome
+from .blacklist import RadiusBlacklist
+from .config import ExploreConfig
+from .frontier_cells import frontier_groups
+from .goal_adapter import GoalAdapter
+from .termination import TerminationMonitor
+
+NAME = "nearest"
+
+
+def region_table(snapshot: MapSnapshot, cells: np.ndarray, labels: np.ndarray, n_regions: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per region: path distance (min reach), centroid (m), and the index of its cell nearest the centroid."""
+    geo = snapshot.geometry
+    xy = np.empty((cells.shape[0], 2))
+    xy[:, 0] = geo.origin_x_m + (cells[:, 1] + 0.5) * geo.resolution_m
+    xy[:, 1] = geo.origin_y_m + (cells[:, 0] + 0.5) * geo.resolution_m
+    reach = snapshot.reach_m[cells[:, 0], cells[:, 1]].astype(np.float64)
+    dist = np.full(n_regions, np.inf)
+    np.minimum.at(dist, labels, reach)
+    count = np.bincount(labels, minlength=n_regions)
+    centroid = np.stack([np.bincount(labels, xy[:, 0], n_regions), np.bincount(labels, xy[:, 1], n_regions)], 1)
+    centroid /= count[:, None]
+    d2 = ((xy - centroid[labels]) ** 2).sum(axis=1)
+    order = np.lexsort((d2, labels))
+    first = np.searchsorted(labels[order], np.arange(n_regions))
+    return dist, centroid, order[first]
+
+
+class NearestExplorer:
+    name = NAME
+
+    def __init__(self, config: ExploreConfig | None = None, rng_seed: int = 0) -> None:
+        self.config = config or ExploreConfig()
+        self._cfg = self.config.nearest
+        self.blacklist = RadiusBlacklist(self._cfg.blacklist_radius_m)
+        self.visited = RadiusBlacklist(self._cfg.visited_radius_m)
+        self._adapter = GoalAdapter(self.config.adapter)
+        self._monitor = TerminationMonitor(self.config.termination, self._cfg.ends_on)
+        self._current: Goal | None = None
+        self._last_plan_s: float | None = None
+        self._done: Done | None = None
+        self.last: Considered | None = None
+
+    def step(self, snapshot: MapSnapshot, now_s: float, travelled_m: float) -> Goal | Done | None:
+        if self._done is not None:
+            return self._done
+        fired = self._monitor.check(snapshot, now_s, travelled_m)
+        if fired is not None:
+            return self._finish(now_s, *fired)
+        period = self._cfg.replan_period_s
+        if self._current is not None and not (period > 0 and now_s - self._last_plan_s >= period):
+            return None
+        return self._plan(snapshot, now_s)
+
+    def report(self, goal: Goal, outcome: str) -> None:
+        check_outcome(outcome)
+        if outcome == "failed":
+            self.blacklist.add(goal.x_m, goal.y_m)
+        elif outcome == "reached":
+            self.visited.add(goal.x_m, goal.y_m)
+        if goal == self._current:
+            self._current = None
+
+    def _plan(self, snapshot: MapSnapshot, now_s: float) -> Goal | Done | None:
+        self._last_plan_s = now_s
+        res = snapshot.geometry.resolution_m
+        min_cells = max(1, int(math.ceil(self._cfg.min_region_m / res - 1e-9)))
+        cells, labels, sizes, any_reachable = frontier_groups(snapshot, 0, min_cells)
+        if cells.shape[0] == 0:
+            if not any_reachable:
+                self.last = Considered(now_s, "wait", extra={"why": "nothing reachable"})
+                return None
+            return self._finish(now_s, "no_frontier", "no reachable frontier region", {"stamp_s": now_s})
+        dist, centroid, near_cell = region_table(snapshot, cells, labels, sizes.shape[0])
+        order = np.argsort(dist, kind="stable")
+        goals = np.full((sizes.shape[0], 2), np.nan)
+        skipped = [""] * sizes.shape[0]
+        chosen = -1
+        for r in order:
+            xy = self._adapter.snap(snapshot, *centroid[r])
+            if xy is None:
+                c = cells[near_cell[r]]
+                xy = snapshot.geometry.xy_of(int(c[0]), int(c[1]))
+            goals[r] = xy
+            if self.blacklist.contains(*xy):
+                skipped[r] = "blacklisted"
+            elif self.visited.contains(*xy):
+                skipped[r] = "visited"
+            else:
+                chosen = int(r)
+                break
+        view = {"stamp_s": now_s, "frontier_cells": cells, "clusters_xy_m": centroid, "candidates_xy_m": goals,
+                "costs": dist}
+        if chosen < 0:
+            return self._finish(now_s, "all_blacklisted", f"{sizes.shape[0]} regions, all excluded", view, skipped)
+        goal = Goal(stamp_s=now_s, x_m=float(goals[chosen, 0]), y_m=float(goals[chosen, 1]), source=NAME,
+                    info_gain=float(sizes[chosen] * res))
+        self._current = goal
+        self.last = Considered(status="goal", skipped=tuple(skipped), chosen=chosen, **view)
+        return goal
+
+    def _finish(self, now_s: float, reason: str, detail: str, view: dict | None = None,
+                skipped: list[str] | None = None) -> Done:
+        self._done = Done(stamp_s=now_s, reason=reason, detail=detail)
+        self.last = Considered(status=f"done:{reason}", skipped=tuple(skipped or ()), **(view or {"stamp_s": now_s}))
+        return self._done
