@@ -9,6 +9,8 @@ _EXPORTS = {
     "snapshot_from_tri": "layers",
     "MappingConfig": "config",
     "MapStage": "stage",
+    "PoseBuffer": "pose_buffer",
+    "warm_up": "bench",
 }
 
 

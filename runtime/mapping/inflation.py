@@ -1,9 +1,6 @@
 """The inflated planning grid: where the robot's centre may go, and what it costs to go near obstacles.
 
-Distances are centre-to-centre from a cell to the nearest OCCUPIED cell (costmap_2d's convention), computed with
-OpenCV's exact Euclidean distance transform (``DIST_MASK_PRECISE``): it is a well-kept, vectorised library op
-(0.7 ms for a whole 800x800 grid here, ~0.05 ms for the window one scan touches), so there is nothing to gain from
-hand-writing it.
+Distances are centre-to-centre from a cell to the nearest OCCUPIED cell (costmap_2d's convention).
 
 - ``lethal``: distance <= inscribed radius + ``inflation_margin_m`` (0.29 + 0.02 m for the Scout-Mini); with
   ``unknown_is_lethal`` also every UNKNOWN cell.
@@ -11,9 +8,16 @@ hand-writing it.
   the lethal radius down to 0 at the circumscribed radius (0.42 m) and 0 beyond.
 - ``passable``: FREE and not lethal: the cells reachability expands over.
 
-``PlanningLayers.update_window`` recomputes only a window around what an update changed: a change of one cell
-affects distances (that matter) no farther than the circumscribed radius, so the distance transform runs on the
-changed box padded twice by that radius and the inner box (padded once) is written back.
+Kept incrementally per scan (``PlanningLayers.apply_changes``), because a scan changes only a few hundred cells'
+tri state: the state is the squared distance in cells, capped just past the ramp radius, and
+- a new obstacle stamps its disc (~220 cells) in numba, lowering distances only;
+- an obstacle that goes away can raise distances: OpenCV's exact Euclidean distance transform
+  (``DIST_MASK_PRECISE``) recomputes that box padded twice by the ramp radius, and writes back the box padded once
+  (a change influences nothing farther than the ramp radius);
+- every changed cell refreshes its own layers from lookup tables indexed by the squared distance, so the
+  incremental path and a full recompute agree bit for bit (tested).
+OpenCV does the whole-grid and window transforms (a well-kept vectorised library op, 0.7 ms for 800x800 here);
+numba does the per-cell stamping, which has no library equivalent and is hot and simple.
 """
 from __future__ import annotations
 

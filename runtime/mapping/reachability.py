@@ -34,9 +34,10 @@ _QUEUE_BITS = 16          # 65,536 pending entries per queue; grown (and the cal
 
 
 @numba.njit(cache=True, nogil=True)
-def _dijkstra(dist, w, seeds, seed_units, order, q_cell, q_dist, mask):  # pragma: no cover - compiled
+def _dijkstra(dist, w, seeds, seed_units, order, q, mask):  # pragma: no cover - compiled
     """``dist``: flat int32 over a grid with a BLOCKED 1-cell border, row length ``w``, INF on passable cells on
-    entry. Settled cells are listed in ``order``. Returns the settled count, or -1 on queue overflow."""
+    entry. Queue entries pack (distance << 32 | cell) in one int64, so comparing entries compares distances.
+    Settled cells are listed in ``order``. Returns the settled count, or -1 on queue overflow."""
     h0 = 0
     t0 = 0
     h1 = 0
@@ -45,71 +46,73 @@ def _dijkstra(dist, w, seeds, seed_units, order, q_cell, q_dist, mask):  # pragm
         c = seeds[k]
         if seed_units[k] < dist[c]:
             dist[c] = seed_units[k]
-            q_cell[0, t0 & mask] = c
-            q_dist[0, t0 & mask] = seed_units[k]
+            q[0, t0 & mask] = (np.int64(seed_units[k]) << 32) | c
             t0 += 1
     n = 0
     while h0 < t0 or h1 < t1:
         if t0 - h0 > mask - 4 or t1 - h1 > mask - 4:
             return -1
-        if h1 >= t1 or (h0 < t0 and q_dist[0, h0 & mask] <= q_dist[1, h1 & mask]):
-            c = q_cell[0, h0 & mask]
-            d = q_dist[0, h0 & mask]
+        if h1 >= t1:
+            v = q[0, h0 & mask]
             h0 += 1
-        else:
-            c = q_cell[1, h1 & mask]
-            d = q_dist[1, h1 & mask]
+        elif h0 >= t0:
+            v = q[1, h1 & mask]
             h1 += 1
+        else:
+            a = q[0, h0 & mask]
+            b = q[1, h1 & mask]
+            if a <= b:
+                v = a
+                h0 += 1
+            else:
+                v = b
+                h1 += 1
+        d = np.int32(v >> 32)
+        c = np.int64(v & 0xFFFFFFFF)
         if d > dist[c]:
             continue                      # stale: the cell was settled closer
         order[n] = c
         n += 1
-        dn = d + 12
         dl = dist[c - 1]
         dr = dist[c + 1]
-        dd_ = dist[c - w]
+        dd = dist[c - w]
         du = dist[c + w]
+        dn = d + 12
+        e = np.int64(dn) << 32
         if dn < dl:
             dist[c - 1] = dn
-            q_cell[0, t0 & mask] = c - 1
-            q_dist[0, t0 & mask] = dn
+            q[0, t0 & mask] = e | (c - 1)
             t0 += 1
         if dn < dr:
             dist[c + 1] = dn
-            q_cell[0, t0 & mask] = c + 1
-            q_dist[0, t0 & mask] = dn
+            q[0, t0 & mask] = e | (c + 1)
             t0 += 1
-        if dn < dd_:
+        if dn < dd:
             dist[c - w] = dn
-            q_cell[0, t0 & mask] = c - w
-            q_dist[0, t0 & mask] = dn
+            q[0, t0 & mask] = e | (c - w)
             t0 += 1
         if dn < du:
             dist[c + w] = dn
-            q_cell[0, t0 & mask] = c + w
-            q_dist[0, t0 & mask] = dn
+            q[0, t0 & mask] = e | (c + w)
             t0 += 1
         dg = d + 17
+        e = np.int64(dg) << 32
         # diagonals only between two passable orthogonal neighbours (no corner cutting)
-        if dl >= 0 and dd_ >= 0 and dg < dist[c - w - 1]:
+        if dl >= 0 and dd >= 0 and dg < dist[c - w - 1]:
             dist[c - w - 1] = dg
-            q_cell[1, t1 & mask] = c - w - 1
-            q_dist[1, t1 & mask] = dg
+            q[1, t1 & mask] = e | (c - w - 1)
             t1 += 1
-        if dr >= 0 and dd_ >= 0 and dg < dist[c - w + 1]:
+        if dr >= 0 and dd >= 0 and dg < dist[c - w + 1]:
             dist[c - w + 1] = dg
-            q_cell[1, t1 & mask] = c - w + 1
-            q_dist[1, t1 & mask] = dg
+            q[1, t1 & mask] = e | (c - w + 1)
             t1 += 1
         if dl >= 0 and du >= 0 and dg < dist[c + w - 1]:
             dist[c + w - 1] = dg
-            q_cell[1, t1 & mask] = c + w - 1
-            q_dist[1, t1 & mask] = dg
+            q[1, t1 & mask] = e | (c + w - 1)
             t1 += 1
         if dr >= 0 and du >= 0 and dg < dist[c + w + 1]:
             dist[c + w + 1] = dg
-            q_cell[1, t1 & mask] = c + w + 1
-            q_dist[1, t1 & mask] = dg
+            q[1, t1 & mask] = e | (c + w + 1)
             t1 += 1
     return n
 
@@ -171,8 +174,7 @@ class Reachability:
         self._fine_shape: tuple[int, int] | None = None
 
     def _alloc_queues(self) -> None:
-        self._q_cell = np.empty((2, 1 << self._bits), dtype=np.int32)
-        self._q_dist = np.empty((2, 1 << self._bits), dtype=np.int32)
+        self._queue = np.empty((2, 1 << self._bits), dtype=np.int64)
 
     def rebuild(self, passable: np.ndarray) -> None:
         h, w = passable.shape
@@ -207,8 +209,7 @@ class Reachability:
         flat_seeds = np.array([(iy // k + 1) * wp + ix // k + 1 for iy, ix, _ in ok], dtype=np.int64)
         seed_units = np.array([math.floor(d / unit_m) for _, _, d in ok], dtype=np.int32)
         while True:
-            n = _dijkstra(self._dist, wp, flat_seeds, seed_units, self._order, self._q_cell, self._q_dist,
-                          (1 << self._bits) - 1)
+            n = _dijkstra(self._dist, wp, flat_seeds, seed_units, self._order, self._queue, (1 << self._bits) - 1)
             if n >= 0:
                 break
             self.rebuild(passable)    # the settled list is incomplete after an overflow: start clean

@@ -1,12 +1,18 @@
 """The map stage: one revolution (or planar scan) + odometry -> an updated grid and a ``MapSnapshot``.
 
-Per step, everything windowed to what the scan touched:
-1. projection (numpy) of a Revolution to a PlanarScan (skipped for planar input);
-2. pose lookup: each beam's origin and direction from the odometry pose interpolated at the beam's time;
-3. ray update (numba): log-odds, clamping, tri-state, known count and the entropy change over touched cells;
-4. inflation (OpenCV distance transform) redone only on the window whose tri state changed;
-5. reachability (numba Dijkstra) from the robot over the passable cells of the whole grid;
+Per step, everything sized by what the scan touched, not by the grid:
+1. projection (numpy, vectorised) of a Revolution to a PlanarScan (skipped for planar input);
+2. pose lookup: each beam's origin and heading from the odometry pose interpolated at the beam's time;
+3. ray update (numba): log-odds with clamping, tri-state, known count, and the entropy change over the cells the
+   scan touched; it lists the cells whose tri state changed;
+4. inflation from those cells only (numba disc stamping; OpenCV distance transform where obstacles vanished);
+5. reachability (numba Dijkstra on 2x2 blocks) from the robot over the passable cells of the whole grid;
 6. the snapshot: copies of the grid layers, so a consumer holding it never sees the next update.
+
+numba vs OpenCV: numba for the per-cell loops that no library does (Bresenham with once-per-scan hit-wins
+updates and entropy bookkeeping; disc stamping; two-weight Dijkstra) -- hot, simple, and JIT-compiled once at
+start-up by ``runtime.mapping.bench.warm_up`` (cached on disk); OpenCV for whole-window image operations it does
+well (exact Euclidean distance transform, polygon fill of the boundary); numpy for the projection.
 
 Bad input never raises out of ``step``: it is counted in ``skipped`` by reason and the previous snapshot stays.
 Time is injected (``now``); nothing here reads a clock.
