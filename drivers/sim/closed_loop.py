@@ -27,6 +27,7 @@ from runtime.config import to_dict
 from runtime.frames import Transform2D
 from runtime.messages import PlanarScan, Pose2D
 from runtime.settings import Settings
+from runtime.warmup import warm_up
 
 from .recording import RecordingBus
 from .run_output import coverage, place_in_map
@@ -69,6 +70,8 @@ class RunResult:
     collisions: int
     odometry_drift_m: float                # |odom pose mapped into map - true pose| at the end
     stage_times: dict = field(default_factory=dict)
+    settings: Settings | None = None       # what the run actually used (after making lidar and sim agree)
+    sim: SimSensorConfig | None = None
 
 
 class ScanQueue:
@@ -89,6 +92,7 @@ class LockstepSim:
     def __init__(self, spec: RunSpec, settings: Settings, sim: SimSensorConfig,
                  record_dir: Path | None = None) -> None:
         self.spec, self.settings, self.sim = spec, settings, sim
+        self.warm_up_s = warm_up(spec.explorer, settings)     # before the clock starts: no JIT in decision times
         self.world = World.from_yaml(spec.map_yaml, wall_height_m=sim.world.wall_height_m, robot=settings.robot)
         self.clock = SimClock(0.0)
         rng = np.random.default_rng(spec.seed)
@@ -160,7 +164,8 @@ class LockstepSim:
         result = RunResult(spec=spec, world=self.world, runtime=self.runtime, trajectory=np.array(traj),
                            curve=curve, distance_to_target_m=reached_at, termination=termination,
                            sim_s=self.clock.now(), wall_s=time.perf_counter() - wall0, collisions=collisions,
-                           odometry_drift_m=self._drift(), stage_times=self.runtime.times.table())
+                           odometry_drift_m=self._drift(), stage_times=self.runtime.times.table(),
+                           settings=self.settings, sim=self.sim)
         if self.recorder is not None:
             self.recorder.close(result)
         self.base_bus.shutdown()

@@ -22,6 +22,12 @@ from runtime.mapping.mapio import FREE, OCCUPIED, UNKNOWN, MapFile, save_map
 from runtime.mapping.snapshot import GridGeometry
 
 
+# summary.json's fields in the order the issue lists them; anything else follows.
+SUMMARY_KEYS = ("map", "explorer", "coverage", "observable_fraction", "path_length_m", "distance_to_target_m",
+                "false_free_fraction", "decisions", "rescues", "collisions", "decision_ms_p50", "decision_ms_p99",
+                "termination", "sim_s", "wall_s", "mode", "sensor", "localization", "model_sha256")
+
+
 def place_in_map(tri: np.ndarray, geometry: GridGeometry, start_pose: tuple[float, float, float],
                  truth: MapFile) -> np.ndarray:
     """The odom grid ``tri`` (array[iy, ix], iy up) resampled onto the truth image (row 0 at the top).
@@ -113,6 +119,8 @@ def write_run(out_dir: Path, truth: MapFile, tri: np.ndarray, geometry: GridGeom
     save_map(out_dir / "map.yaml", np.ascontiguousarray(tri[::-1]), geometry.resolution_m, origin,
              image_name="map_runtime.png", extra={"frame": "odom"})
     cv2.imwrite(str(out_dir / "trajectory.png"), draw_trajectory(truth, map_png, np.asarray(trajectory)[:, 1:3]))
+    summary = {**{k: summary[k] for k in SUMMARY_KEYS if k in summary},
+               **{k: v for k, v in summary.items() if k not in SUMMARY_KEYS}}
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=False) + "\n")
     return summary
 

@@ -1,0 +1,74 @@
+"""The best coverage any explorer can reach on a map: ``observable_fraction``.
+
+A free cell is observable when some pose the robot can reach from the start sees it within the sensor's range.
+Reachable centres are truth-free cells at least the inflated footprint's radius (inscribed + margin, as the
+planner inflates) from any wall, 8-connected to the start; they are sampled on a ``sample_m`` lattice and from
+each sample ``n_rays`` rays are walked (numba) up to the first wall or ``max_range_m``. The sensor's mount offset
+is ignored (a centred lidar), which is what the default robot has.
+"""
+from __future__ import annotations
+
+import math
+
+import cv2
+import numba
+import numpy as np
+
+from runtime.mapping.mapio import FREE, MapFile
+
+
+@numba.njit(cache=True, nogil=True)
+def _mark(free, visible, sy, sx, n_rays, max_cells):  # pragma: no cover - compiled
+    h, w = free.shape
+    step = 0.5
+    n_steps = int(max_cells / step) + 1
+    for k in range(sy.shape[0]):
+        y0 = sy[k] + 0.5
+        x0 = sx[k] + 0.5
+        for r in range(n_rays):
+            a = 2.0 * math.pi * r / n_rays
+            dy = math.sin(a) * step
+            dx = math.cos(a) * step
+            y, x = y0, x0
+            for _ in range(n_steps):
+                iy = int(y)
+                ix = int(x)
+                if iy < 0 or ix < 0 or iy >= h or ix >= w or not free[iy, ix]:
+                    break
+                visible[iy, ix] = True
+                y += dy
+                x += dx
+
+
+def reachable_centres(truth: MapFile, clearance_m: float) -> np.ndarray:
+    """bool (H, W), image rows: cells the robot's centre can reach from the start keeping ``clearance_m``."""
+    free = (truth.tri == FREE).astype(np.uint8)
+    dist_m = cv2.distanceTransform(free, cv2.DIST_L2, 5) * truth.resolution_m
+    ok = (dist_m >= clearance_m).astype(np.uint8)
+    _, labels = cv2.connectedComponents(ok, connectivity=8)
+    row, col = truth.cell_of(*truth.start[:2])
+    if not ok[row, col]:
+        # the start itself is tighter than the planner likes: take the component of the nearest passable cell
+        ys, xs = np.nonzero(ok)
+        if len(ys) == 0:
+            return np.zeros_like(ok, dtype=bool)
+        k = int(np.argmin((ys - row) ** 2 + (xs - col) ** 2))
+        row, col = int(ys[k]), int(xs[k])
+    return labels == labels[row, col]
+
+
+def observable_fraction(truth: MapFile, clearance_m: float, max_range_m: float, sample_m: float = 0.2,
+                        n_rays: int = 720) -> float:
+    free = truth.tri == FREE
+    reach = reachable_centres(truth, clearance_m)
+    step = max(1, int(round(sample_m / truth.resolution_m)))
+    lattice = np.zeros_like(reach)
+    lattice[::step, ::step] = True
+    sy, sx = np.nonzero(reach & lattice)
+    row, col = truth.cell_of(*truth.start[:2])
+    sy = np.append(sy, row).astype(np.float64)
+    sx = np.append(sx, col).astype(np.float64)
+    visible = np.zeros_like(free)
+    _mark(free, visible, sy, sx, n_rays, max_range_m / truth.resolution_m)
+    n_free = int(free.sum())
+    return float(np.sum(visible & free)) / n_free if n_free else 0.0
