@@ -159,3 +159,13 @@ def test_planar_scan_without_times_uses_its_stamp():
     update = MapStage().step(scan, poses, 0.5)
     assert update.snapshot.robot_xy_m == pytest.approx((0.5, 0.0))
     assert isinstance(scan, PlanarScan) and update.stats.beams_hit > 600
+
+
+def test_config_limits_pose_extrapolation():
+    truth = room(6.0)
+    poses = PoseBuffer(max_extrapolation_s=1.0)      # the buffer would extrapolate a second ...
+    poses.add(Pose2D(0.0, 0.0, 0.0, 0.0))
+    poses.add(Pose2D(0.1, 0.0, 0.0, 0.0))
+    stage = MapStage(MappingConfig(max_pose_extrapolation_s=0.15))    # ... the stage allows 0.15 s
+    assert stage.step(planar_scan(truth, (0, 0, 0), stamp_s=0.2), poses, 0.2).skipped is None
+    assert stage.step(planar_scan(truth, (0, 0, 0), stamp_s=0.3), poses, 0.3).skipped == "pose_unavailable"

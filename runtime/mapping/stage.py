@@ -91,6 +91,10 @@ class MapStage:
         if beams is None:
             return self._skip("bad_scan")
         angles, ranges, hit, times = beams
+        latest = poses.latest
+        newest = max(float(times.max()) if times.size else scan.stamp_s, scan.stamp_s)
+        if latest is None or newest > latest.stamp_s + self.config.max_pose_extrapolation_s:
+            return self._skip("pose_unavailable")
         try:
             px, py, pyaw = poses.at_many(times)
             robot = poses.at(scan.stamp_s)       # the snapshot is the map as of the scan
