@@ -100,3 +100,22 @@ def test_config_from_toml_table_and_errors():
         from_dict(MappingConfig, {"projection": {"bin_widht_deg": 1.0}})
     with pytest.raises(ConfigError, match="p_clamp_min"):
         from_dict(MappingConfig, {"p_miss": 0.05})
+
+
+def test_a_stage_continues_from_a_saved_map(tmp_path):
+    truth = room(6.0)
+    poses = PoseBuffer()
+    poses.add(Pose2D(0.0, 0.0, 0.0, 0.0))
+    poses.add(Pose2D(1.0, 0.0, 0.0, 0.0))
+    first = MapStage(MappingConfig(initial_size_m=8.0))
+    first.step(planar_scan(truth, (0.0, 0.0, 0.0), stamp_s=0.5), poses, 0.5)
+    first.save(tmp_path / "m.yaml")
+    second = MapStage()
+    second.load(tmp_path / "m.yaml")
+    np.testing.assert_array_equal(second.grid.tri, first.grid.tri)
+    np.testing.assert_array_equal(second.layers.lethal, first.layers.lethal)
+    assert second.grid.known_cells == first.grid.known_cells
+    update = second.step(planar_scan(truth, (0.0, 0.0, 0.0), stamp_s=0.6), poses, 0.6)
+    assert update.stats.known_delta == 0 and np.isfinite(update.snapshot.reach_m).sum() > 1000
+    with pytest.raises(MapFileError, match="resolution"):
+        MapStage(MappingConfig(resolution_m=0.1)).load(tmp_path / "m.yaml")

@@ -30,9 +30,10 @@ from ..robot import RobotGeometry
 from .boundary import boundary_mask
 from .config import MappingConfig
 from .grid import LogOddsGrid
-from .grid_io import save_grid
+from .grid_io import load_grid, save_grid
 from .inflation import InflationRadii, PlanningLayers
 from .layers import reach_seeds
+from .mapio import MapFileError
 from .pose_buffer import PoseBuffer, PoseUnavailable
 from .projection import ProjectionError, Projector
 from .reachability import Reachability
@@ -157,3 +158,15 @@ class MapStage:
     def save(self, yaml_path) -> None:
         """The current grid as map_server YAML + PNG in odom."""
         save_grid(yaml_path, self.grid.tri, self.grid.geometry)
+
+    def load(self, yaml_path) -> None:
+        """Continue from a saved odom map (known cells enter at their clamps). Raises MapFileError."""
+        tri, geometry = load_grid(yaml_path)
+        if abs(geometry.resolution_m - self.config.resolution_m) > 1e-9:
+            raise MapFileError(f"{yaml_path}: resolution {geometry.resolution_m} differs from mapping.resolution_m "
+                               f"{self.config.resolution_m}")
+        self.grid = LogOddsGrid.from_tri(tri, geometry, self.config)
+        self.layers.rebuild(self.grid.tri)
+        self._reach.rebuild(self.layers.passable)
+        self._boundary = boundary_mask(self.config.boundary, geometry)
+        self.snapshot = None
