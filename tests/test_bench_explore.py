@@ -1,0 +1,58 @@
+"""`hexplore bench explore`: the per-run files, the JSON of all rows and the curves picture, recomputable."""
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from runtime.mapping.mapio import FREE, load_map
+from tests.conftest import REPO, assert_clean_error
+
+DEMO = REPO / "drivers" / "sim" / "maps" / "dm_train_img_1605_c10.yaml"
+
+
+def test_bench_explore_writes_recomputable_files(cli, tmp_path):
+    maps = tmp_path / "maps"
+    maps.mkdir()
+    for suffix in (".yaml", ".png"):
+        shutil.copy(DEMO.with_suffix(suffix), maps / ("small" + suffix))
+    (maps / "small.yaml").write_text((maps / "small.yaml").read_text().replace(DEMO.stem + ".png", "small.png"))
+    out = tmp_path / "out"
+    proc = cli("bench", "explore", "--maps", str(maps), "--explorer", "frontier", "--explorer", "nearest",
+               "--out", str(out), "--json", str(out / "all.json"), "--sensor", "scan2d", "--max-sim-s", "15",
+               "--seed", "7", timeout=600)
+    assert proc.returncode == 0, proc.stderr[-800:]
+    rows = json.loads((out / "all.json").read_text())
+    assert [(r["map"], r["explorer"]) for r in rows["rows"]] == [("small", "frontier"), ("small", "nearest")]
+    assert rows["args"]["seed"] == 7 and rows["args"]["sensor"] == "scan2d"
+    truth = load_map(maps / "small.yaml")
+    free = truth.tri == FREE
+    for row in rows["rows"]:
+        d = out / "small" / row["explorer"]
+        s = json.loads((d / "summary.json").read_text())
+        assert s == row
+        png = cv2.imread(str(d / "map.png"), cv2.IMREAD_UNCHANGED)
+        assert png.shape == truth.tri.shape
+        assert s["coverage"] == pytest.approx(np.sum((png == FREE) & free) / free.sum(), abs=1e-5)
+        xy = np.array([[float(r["x"]), float(r["y"])] for r in csv.DictReader(open(d / "trajectory.csv"))])
+        assert s["path_length_m"] == pytest.approx(np.sum(np.hypot(*np.diff(xy, axis=0).T)), abs=0.01)
+        curve = json.loads((d / "coverage_curve.json").read_text())
+        assert curve[-1][1] == pytest.approx(s["coverage"], abs=0.01)
+        if s["distance_to_target_m"] is not None:
+            assert s["distance_to_target_m"] <= s["path_length_m"] + 1e-6
+        assert s["decisions"] >= 1 and s["decision_ms_p50"] is not None
+    assert cv2.imread(str(out / "coverage_vs_distance.png")) is not None
+
+
+def test_bench_explore_rejects_bad_requests(cli, tmp_path):
+    assert_clean_error(cli("bench", "explore", "--maps", str(tmp_path), "--explorer", "frontier",
+                           "--out", str(tmp_path / "o")))                      # a folder with no maps
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[mapping]\nresolution_m = 'fine'\n")
+    line = assert_clean_error(cli("bench", "explore", "--maps", str(DEMO), "--explorer", "frontier",
+                                  "--out", str(tmp_path / "o"), "--config", str(bad)))
+    assert "mapping.resolution_m" in line
