@@ -63,6 +63,8 @@ class FrontierConfig:
                                        # robot standing at a centre sees its whole cluster
     block_m: float = 0.25              # per-group downsampling block (a quarter of the bandwidth)
     max_iter: int = 300                # Mean-Shift iterations per seed (scikit-learn's default)
+    merge_m: float = 0.5               # converged modes closer than this to a stronger one merge (scikit-learn
+                                       # merges within a bandwidth; see rescue.py for why we use half of it)
     gain_weight: float = 0.5           # metres of path one metre of frontier is worth in the greedy cost
     replan_period_s: float = 1.0       # re-check the goal this often (and at once after a report)
     hysteresis_m: float = 1.0          # a new goal must be cheaper than the current one by this much
@@ -72,14 +74,14 @@ class FrontierConfig:
     ends_on: tuple[str, ...] = ("coverage", "stuck", "budget")
 
     def __post_init__(self) -> None:
-        for name in ("bandwidth_m", "block_m", "blacklist_radius_m", "visited_radius_m", "goal_valid_m"):
+        for name in ("bandwidth_m", "block_m", "merge_m", "blacklist_radius_m", "visited_radius_m", "goal_valid_m"):
             positive(name, getattr(self, name))
         if self.denoise_cells < 0 or (self.denoise_cells > 1 and self.denoise_cells % 2 == 0):
             raise ValueError("denoise_cells must be 0, 1 or an odd kernel size")
         if self.max_iter < 1:
             raise ValueError("max_iter must be >= 1")
-        if self.block_m > self.bandwidth_m:
-            raise ValueError("block_m must not exceed bandwidth_m")
+        if self.block_m > self.bandwidth_m or self.merge_m > self.bandwidth_m:
+            raise ValueError("block_m and merge_m must not exceed bandwidth_m")
         _check_ends_on(self.ends_on)
 
 

@@ -14,7 +14,9 @@ well under a millisecond. So this module runs the same procedure in numba:
 - post-processing: centres sorted by (intensity, coordinates) descending; each centre still kept removes every
   other centre within ``bandwidth`` of it.
 
-With unit weights and the same seeds the result equals scikit-learn's ``cluster_centers_`` (asserted in the tests).
+With unit weights, the same seeds and the default merge radius (the bandwidth) the result equals scikit-learn's
+``cluster_centers_`` (asserted in the tests). A smaller ``merge_radius`` keeps converged modes that lie between it
+and a bandwidth apart, which scikit-learn would drop (the frontier rescue uses half a bandwidth; see rescue.py).
 Neighbour queries use a bucket grid of cell size ``bandwidth`` (3 x 3 buckets per query).
 """
 from __future__ import annotations
@@ -135,7 +137,8 @@ def _shift_all(points, weights, seeds, bandwidth, max_iter, x0, y0, nbx, nby, or
 @numba.njit(cache=True, nogil=True)
 def _post_process(means, intensity, bandwidth):  # pragma: no cover - compiled
     """scikit-learn's post-processing: drop seeds that found nothing, merge identical centres, sort by
-    (intensity, x, y) descending, and let each kept centre remove the others within the bandwidth."""
+    (intensity, x, y) descending, and let each kept centre remove the others within ``bandwidth`` (the merge
+    radius)."""
     found = np.nonzero(intensity > 0)[0]
     means = means[found]
     intensity = intensity[found]
@@ -163,24 +166,27 @@ def _post_process(means, intensity, bandwidth):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def mean_shift_core(points, weights, seeds, bandwidth, max_iter):  # pragma: no cover - compiled
+def mean_shift_core(points, weights, seeds, bandwidth, max_iter, merge_radius):  # pragma: no cover - compiled
     """``mean_shift`` for contiguous float64 arrays, callable from other compiled code."""
     x0, y0, nbx, nby = _extent(points, bandwidth)
     order, start = _buckets(points, bandwidth, x0, y0, nbx, nby)
     means, intensity = _shift_all(points, weights, seeds, bandwidth, max_iter, x0, y0, nbx, nby, order, start)
-    return _post_process(means, intensity, bandwidth)
+    return _post_process(means, intensity, merge_radius)
 
 
 def mean_shift(points: np.ndarray, bandwidth: float, weights: np.ndarray | None = None,
-               seeds: np.ndarray | None = None, max_iter: int = 300) -> tuple[np.ndarray, np.ndarray]:
+               seeds: np.ndarray | None = None, max_iter: int = 300, merge_radius: float | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
     """(centres (K, 2), intensity (K,)) in scikit-learn's order (strongest first). ``seeds`` default to the
-    points (scikit-learn's ``bin_seeding=False``)."""
+    points (scikit-learn's ``bin_seeding=False``); ``merge_radius`` (default: the bandwidth, as scikit-learn)
+    is how close a weaker centre may be to a kept one before it is dropped."""
     pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
     if pts.shape[0] == 0:
         return np.zeros((0, 2)), np.zeros(0)
     w = np.ones(pts.shape[0]) if weights is None else np.ascontiguousarray(weights, dtype=np.float64)
     sd = pts if seeds is None else np.ascontiguousarray(seeds, dtype=np.float64).reshape(-1, 2)
-    return mean_shift_core(pts, w, sd, float(bandwidth), int(max_iter))
+    merge = float(bandwidth if merge_radius is None else merge_radius)
+    return mean_shift_core(pts, w, sd, float(bandwidth), int(max_iter), merge)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -4,9 +4,13 @@ connectivity groups (Algorithm 1), Mean-Shift clusters, greedy choice by path co
 Mean-Shift runs on the frontier cells downsampled per group: cells of one group that share a ``block_m`` block
 become one point at their mean, weighted by their count (blocks never mix groups). Seeds are scikit-learn's bin
 seeds of the full cell set (bin size = bandwidth), so seeding is exactly what ``MeanShift(bin_seeding=True)``
-would do on all cells; the weighted kernel then sees ~``block``-times fewer points. The tests check, on three
-committed scenes, that every centre plain scikit-learn Mean-Shift finds on all cells has one of ours within half
-a bandwidth.
+would do on all cells; the weighted kernel then sees ~``block``-times fewer points. Converged modes are merged
+within ``merge_m`` (half a bandwidth), not a whole bandwidth as scikit-learn does: along a straight frontier a
+flat kernel's modes are not unique, so which of two modes ~1 m apart survives a bandwidth-wide merge flips with
+the smallest change of the point set (the downsampling is one), and a bandwidth-wide merge then misses a centre
+plain Mean-Shift keeps by up to a bandwidth. Merging at half a bandwidth costs a few more candidates. The tests
+check, on three committed scenes, that every centre plain scikit-learn Mean-Shift finds on all cells has one of
+ours within half a bandwidth.
 
 Each centre becomes a candidate goal at the frontier cell nearest to it (the representative cell of the nearest
 block), so a candidate is on a reachable cell outside the inflation by construction. Its cost is the path
@@ -127,8 +131,8 @@ def _cell_bin_seeds(cells, res, ox, oy, bin_size):  # pragma: no cover - compile
 
 
 @numba.njit(cache=True, nogil=True)
-def _clusters(crop, found, y0, x0, min_cells, block, res, ox, oy, bandwidth, max_iter, reach, gain_weight
-              ):  # pragma: no cover - compiled
+def _clusters(crop, found, y0, x0, min_cells, block, res, ox, oy, bandwidth, max_iter, merge, reach,
+              gain_weight):  # pragma: no cover - compiled
     """Everything after the mask, in one compiled call: groups, per-group downsampling, bin seeds, Mean-Shift,
     cluster sizes, candidate cells, path distances and costs."""
     cells, labels, sizes = _flood_groups(crop, found, min_cells)
@@ -139,7 +143,7 @@ def _clusters(crop, found, y0, x0, min_cells, block, res, ox, oy, bandwidth, max
     k = 0
     if cells.shape[0] > 0:
         seeds = _cell_bin_seeds(cells, res, ox, oy, bandwidth)
-        centres, _ = mean_shift_core(pts, wts, seeds, bandwidth, max_iter)
+        centres, _ = mean_shift_core(pts, wts, seeds, bandwidth, max_iter, merge)
         k = centres.shape[0]
     else:
         centres = np.zeros((0, 2))
@@ -174,7 +178,7 @@ def rescue(snapshot: MapSnapshot, config: FrontierConfig | None = None) -> Rescu
     block = max(1, int(round(cfg.block_m / res)))
     (cells, labels, sizes, pts, wts, centres, goal_cells, goals, path, size_m, cost) = _clusters(
         crop, found.reshape(-1, 2), y0, x0, min_cells, block, res, geo.origin_x_m, geo.origin_y_m,
-        float(cfg.bandwidth_m), int(cfg.max_iter), snapshot.reach_m, float(cfg.gain_weight))
+        float(cfg.bandwidth_m), int(cfg.max_iter), float(cfg.merge_m), snapshot.reach_m, float(cfg.gain_weight))
     return RescueResult(cells, labels, int(sizes.shape[0]), pts, wts, centres, goal_cells, goals, path, size_m,
                         cost, np.argsort(cost, kind="stable"))
 
