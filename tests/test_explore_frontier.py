@@ -1,0 +1,220 @@
+"""Ours: frontier cells, Algorithm 1, the rescue's greedy path-cost choice, blacklist, hysteresis, termination."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from test_explore_support import grid, snapshot
+
+from runtime.explore import make_explorer
+from runtime.explore.config import ExploreConfig, FrontierConfig
+from runtime.explore.frontier import FrontierExplorer
+from runtime.explore.frontier_cells import frontier_mask, group_cells
+from runtime.explore.rescue import rescue
+from runtime.mapping.snapshot import FREE, OCCUPIED, UNKNOWN
+from runtime.messages import Done, Goal
+
+RES = 0.05
+
+
+def corridor(w: int = 300) -> np.ndarray:
+    """A 2 m wide, walled corridor open to unknown space at both ends (x < 0.5 m and x > w*5cm - 0.5 m)."""
+    tri = grid(60, w, OCCUPIED)
+    tri[10:50, :] = FREE
+    tri[10:50, :10] = UNKNOWN
+    tri[10:50, w - 10:] = UNKNOWN
+    return tri
+
+
+def behind_the_wall() -> np.ndarray:
+    """Robot's room on the left; a frontier straight through the wall (1 m away, 9 m by path) and one down the
+    room (4 m by path)."""
+    tri = grid(140, 220, OCCUPIED)
+    tri[5:135, 5:215] = FREE
+    tri[5:110, 100:106] = OCCUPIED              # the dividing wall, door at the top (y > 5.5 m)
+    tri[5:40, 110:140] = UNKNOWN                # pocket just right of the wall
+    tri[5:40, 5:12] = UNKNOWN                   # strip at the far left
+    return tri
+
+
+def test_frontier_cells_are_reachable_cells_next_to_unknown():
+    snap = snapshot(corridor(), (7.5, 1.5))
+    mask = frontier_mask(snap, 0) > 0
+    ys, xs = np.nonzero(mask)
+    assert ys.size > 0
+    assert np.all(np.isfinite(snap.reach_m[ys, xs])) and not snap.lethal[ys, xs].any()
+    near_unknown = cv2.dilate((snap.tri == UNKNOWN).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    assert np.all(near_unknown[ys, xs])
+    assert set(np.unique(xs)) == {10, 289}      # the first free column at each end
+
+
+def test_denoise_drops_a_one_cell_spur_and_an_unknown_speck():
+    tri = corridor()
+    tri[30, 150] = UNKNOWN                       # a speck between beams in the middle of known space
+    tri[50:60, 170:230] = UNKNOWN                # an unexplored side opening ...
+    tri[50:60, 200] = FREE                       # ... with a beam-wide free spur poking into it
+    snap = snapshot(tri, (7.5, 1.5))
+    raw = frontier_mask(snap, 0) > 0
+    clean = frontier_mask(snap, 3) > 0
+    assert raw[29:32, 149:152].any() and not clean[29:32, 149:152].any()
+    assert raw[50:60, 200].any() and not clean[50:60, 200].any()
+    assert clean[:, 10].any() and clean[:, 289].any()             # the real frontiers survive
+
+
+def test_cropped_mask_equals_the_whole_grid_computation():
+    rng = np.random.default_rng(3)
+    tri = np.where(rng.random((120, 150)) < 0.03, OCCUPIED, FREE).astype(np.uint8)
+    tri[rng.random((120, 150)) < 0.25] = UNKNOWN
+    tri[:, :40] = UNKNOWN
+    snap = snapshot(tri, (4.0, 3.0))
+    k3 = np.ones((3, 3), np.uint8)
+    reach = np.isfinite(snap.reach_m).astype(np.uint8) * 255
+    unk = (snap.tri == UNKNOWN).astype(np.uint8) * 255
+    want = cv2.morphologyEx(reach, cv2.MORPH_OPEN, k3) & cv2.dilate(cv2.morphologyEx(unk, cv2.MORPH_OPEN, k3), k3)
+    np.testing.assert_array_equal(frontier_mask(snap, 3), want)
+    np.testing.assert_array_equal(frontier_mask(snap, 0), reach & cv2.dilate(unk, k3))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_algorithm_1_gives_the_partition_of_connected_components(seed):
+    rng = np.random.default_rng(seed)
+    mask = (rng.random((70, 90)) < 0.3).astype(np.uint8) * 255
+    cells, labels, sizes = group_cells(mask)
+    n, ref = cv2.connectedComponents(mask, connectivity=8)
+    assert sizes.shape[0] == n - 1 and cells.shape[0] == np.count_nonzero(mask)
+    theirs = ref[cells[:, 0], cells[:, 1]]
+    pairs = set(zip(labels.tolist(), theirs.tolist()))
+    assert len(pairs) == n - 1                                   # a bijection between the two labellings
+    np.testing.assert_array_equal(np.bincount(labels), sizes)
+    big = group_cells(mask, min_cells=5)[2]
+    np.testing.assert_array_equal(np.sort(big), np.sort(sizes[sizes >= 5]))
+
+
+def test_rescue_chooses_by_path_distance_not_straight_line():
+    snap = snapshot(behind_the_wall(), (4.5, 1.0))
+    result = rescue(snap)
+    best = result.goals_xy_m[result.order[0]]
+    assert best[0] < 1.5                                          # the far-left strip, 4 m down the room
+    pocket = result.goals_xy_m[:, 0] > 5.0
+    assert pocket.any()                                           # the pocket is a candidate ...
+    straight = np.hypot(*(result.goals_xy_m - [4.5, 1.0]).T)
+    assert straight[pocket].min() < straight[result.order[0]]     # ... nearer in a straight line ...
+    assert result.path_m[pocket].min() > 8.0                      # ... but 9 m away through the door
+
+
+def test_rescue_goal_is_reachable_and_outside_the_inflation():
+    snap = snapshot(behind_the_wall(), (4.5, 1.0))
+    goal = FrontierExplorer().step(snap, 0.0, 0.0)
+    assert isinstance(goal, Goal)
+    iy, ix = snap.geometry.cell_of(goal.x_m, goal.y_m)
+    assert np.isfinite(snap.reach_m[iy, ix]) and not snap.lethal[iy, ix] and snap.tri[iy, ix] == FREE
+
+
+def test_a_failed_goal_is_blacklisted_and_a_preempted_one_is_not():
+    snap = snapshot(corridor(), (6.0, 1.5))                      # left end nearer
+    e = FrontierExplorer()
+    first = e.step(snap, 0.0, 0.0)
+    assert first.x_m < 2.0
+    e.report(first, "preempted")
+    again = e.step(snap, 0.1, 0.0)
+    assert isinstance(again, Goal) and np.hypot(again.x_m - first.x_m, again.y_m - first.y_m) < 0.5
+    e.report(again, "failed")
+    other = e.step(snap, 0.2, 0.0)
+    assert isinstance(other, Goal)
+    assert np.hypot(other.x_m - first.x_m, other.y_m - first.y_m) > 0.5
+    assert e.blacklist.contains(first.x_m, first.y_m) and len(e.blacklist) == 1
+
+
+def test_reaching_a_goal_marks_it_visited():
+    snap = snapshot(corridor(), (6.0, 1.5))
+    e = FrontierExplorer()
+    first = e.step(snap, 0.0, 0.0)
+    e.report(first, "reached")
+    nxt = e.step(snap, 0.1, 0.0)
+    assert isinstance(nxt, Goal) and np.hypot(nxt.x_m - first.x_m, nxt.y_m - first.y_m) > 0.5
+    assert e.visited.contains(first.x_m, first.y_m)
+
+
+def test_hysteresis_keeps_the_goal_against_a_slightly_cheaper_one_and_switches_for_a_clearly_cheaper_one():
+    tri = corridor()
+    e = FrontierExplorer()
+    first = e.step(snapshot(tri, (7.2, 1.5)), 0.0, 0.0)          # 15 m corridor: left end 0.3 m nearer
+    assert first.x_m < 2.0
+    # the robot drifts right: the right end becomes cheaper by 0.5 m (< hysteresis 1 m): keep
+    assert e.step(snapshot(tri, (7.75, 1.5)), 1.5, 0.5) is None
+    assert e.last.status == "keep"
+    # further right: the right end is now 2 m cheaper: switch
+    switched = e.step(snapshot(tri, (8.5, 1.5)), 3.0, 1.3)
+    assert isinstance(switched, Goal) and switched.x_m > 13.0
+    # no re-check before the replan period, even though the left end is now much cheaper
+    assert e.step(snapshot(tri, (3.0, 1.5)), 3.5, 1.5) is None
+
+
+def test_the_goal_is_dropped_once_its_frontier_is_explored():
+    tri = corridor()
+    e = FrontierExplorer()
+    first = e.step(snapshot(tri, (7.2, 1.5)), 0.0, 0.0)
+    assert first.x_m < 2.0
+    explored = tri.copy()
+    explored[10:50, :10] = OCCUPIED                               # the left end turned out to be a wall
+    nxt = e.step(snapshot(explored, (7.2, 1.5)), 1.5, 0.5)
+    assert isinstance(nxt, Goal) and nxt.x_m > 13.0
+
+
+def test_replanning_waits_for_the_period_unless_a_report_came():
+    tri = corridor()
+    e = FrontierExplorer(ExploreConfig(frontier=FrontierConfig(replan_period_s=5.0)))
+    first = e.step(snapshot(tri, (7.2, 1.5)), 0.0, 0.0)
+    assert e.step(snapshot(tri, (12.0, 1.5)), 1.0, 5.0) is None   # clearly better elsewhere, but not due
+    assert e.last.status == "goal"                                 # (nothing was evaluated)
+    e.report(first, "preempted")
+    assert isinstance(e.step(snapshot(tri, (12.0, 1.5)), 1.1, 5.0), Goal)
+
+
+def test_no_frontier_all_blacklisted_and_waiting():
+    closed = corridor()
+    closed[10:50, :10] = OCCUPIED
+    closed[10:50, -10:] = OCCUPIED
+    done = make_explorer("frontier").step(snapshot(closed, (7.2, 1.5)), 0.0, 0.0)
+    assert isinstance(done, Done) and done.reason == "no_frontier"
+
+    e = FrontierExplorer()
+    snap = snapshot(corridor(), (7.2, 1.5))
+    out = e.step(snap, 0.0, 0.0)
+    steps = 0
+    while isinstance(out, Goal):
+        e.report(out, "failed")
+        out = e.step(snap, 0.1 * steps, 0.0)
+        steps += 1
+        assert steps < 50
+    assert isinstance(out, Done) and out.reason == "all_blacklisted" and steps >= 2
+
+    boxed = corridor()
+    boxed[25:35, 140:160] = FREE
+    boxed[10:50, 130:170] = OCCUPIED
+    boxed[29:31, 149:151] = FREE                                  # the robot's cell, deep in the inflation
+    e = FrontierExplorer()
+    assert e.step(snapshot(boxed, (7.5, 1.5)), 0.0, 0.0) is None and e.last.status == "wait"
+
+
+def test_coverage_ends_exploration_only_with_a_boundary():
+    tri = corridor()
+    inside = np.zeros(tri.shape, bool)
+    inside[:, 20:280] = True                                      # the site ends short of the open ends
+    e = make_explorer("frontier")
+    done = e.step(snapshot(tri, (7.2, 1.5), boundary=inside), 0.0, 0.0)
+    assert isinstance(done, Done) and done.reason == "coverage"
+    assert isinstance(make_explorer("frontier").step(snapshot(tri, (7.2, 1.5)), 0.0, 0.0), Goal)
+
+
+def test_frontiers_outside_the_boundary_are_ignored():
+    tri = corridor()
+    inside = np.zeros(tri.shape, bool)
+    inside[:, 150:] = True                                        # only the right half is the site
+    tri2 = tri.copy()
+    tri2[10:50, 150:] = UNKNOWN
+    tri2[10:50, 150:160] = FREE
+    e = FrontierExplorer(ExploreConfig())
+    goal = e.step(snapshot(tri2, (7.2, 1.5), boundary=inside), 0.0, 0.0)
+    assert isinstance(goal, Goal) and goal.x_m > 7.4              # not the nearer left end
