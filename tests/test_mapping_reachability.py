@@ -110,3 +110,26 @@ def test_seed_moves_to_the_nearest_passable_cell():
     seeds = reach_seeds(passable, geo, (0.525, 0.525), 0.35)
     assert seeds[0][:2] == (10, 13) and seeds[0][2] == pytest.approx(0.15)
     assert reach_seeds(passable, geo, (0.525, 0.525), 0.1) == []
+
+
+def test_coarse_blocks_agree_with_the_exact_field_on_an_inflated_map():
+    from runtime.mapping.inflation import InflationRadii, PlanningLayers
+    from runtime.mapping.mapio import FREE, OCCUPIED
+    from runtime.robot import RobotGeometry
+    rng = np.random.default_rng(4)
+    tri = np.full((160, 200), FREE, dtype=np.uint8)
+    tri[0, :] = tri[-1, :] = tri[:, 0] = tri[:, -1] = OCCUPIED
+    for _ in range(12):                                  # box obstacles
+        y, x = rng.integers(10, 150), rng.integers(10, 190)
+        tri[y:y + rng.integers(2, 15), x:x + rng.integers(2, 15)] = OCCUPIED
+    tri[80, 20:120] = OCCUPIED                            # a wall with a door 0.8 m wide
+    tri[80, 60:76] = FREE
+    passable = PlanningLayers(tri, RES, InflationRadii.of(RobotGeometry(), 0.02)).passable
+    src = (40, 40)
+    exact = reach_field(passable, src, RES)
+    coarse = reach_field(passable, src, RES, coarsen=2)
+    assert np.isfinite(exact[120, 40])                   # through the door
+    np.testing.assert_array_equal(np.isfinite(coarse), np.isfinite(exact))
+    fin = np.isfinite(exact)
+    assert np.abs(coarse[fin] - exact[fin]).max() <= 0.15
+    assert np.isinf(coarse[~passable]).all()

@@ -8,16 +8,18 @@ Distances are centre-to-centre from a cell to the nearest OCCUPIED cell (costmap
   the lethal radius down to 0 at the circumscribed radius (0.42 m) and 0 beyond.
 - ``passable``: FREE and not lethal: the cells reachability expands over.
 
-Kept incrementally per scan (``PlanningLayers.apply_changes``), because a scan changes only a few hundred cells'
-tri state: the state is the squared distance in cells, capped just past the ramp radius, and
-- a new obstacle stamps its disc (~220 cells) in numba, lowering distances only;
-- an obstacle that goes away can raise distances: OpenCV's exact Euclidean distance transform
-  (``DIST_MASK_PRECISE``) recomputes that box padded twice by the ramp radius, and writes back the box padded once
-  (a change influences nothing farther than the ramp radius);
+Kept incrementally per scan (``PlanningLayers.apply_changes``, numba), because a scan changes only a few hundred
+cells' tri state. The state is the squared distance in cells to the nearest obstacle, capped just past the ramp
+radius (~220 cells in a disc):
+- a new obstacle stamps its disc, lowering distances only;
+- a vanished obstacle re-measures just the cells of its disc it was nearest to, each scanning outward (offsets
+  sorted by distance, early exit) to its nearest remaining obstacle;
 - every changed cell refreshes its own layers from lookup tables indexed by the squared distance, so the
-  incremental path and a full recompute agree bit for bit (tested).
-OpenCV does the whole-grid and window transforms (a well-kept vectorised library op, 0.7 ms for 800x800 here);
-numba does the per-cell stamping, which has no library equivalent and is hot and simple.
+  incremental path and a full recompute agree bit for bit (tested, with obstacles appearing and vanishing).
+OpenCV's exact Euclidean distance transform (``DIST_MASK_PRECISE``) does the whole-grid builds (start, growth,
+loaded maps: 0.7 ms for 800x800 here) and ``update_window``; numba does the per-cell stamping and re-measuring,
+which no library does and which is hot and simple. (A padded OpenCV window per scan cost 0.3 ms here, because
+vanishing cells are scattered over the whole scan; the numba path costs ~0.05 ms.)
 """
 from __future__ import annotations
 
@@ -90,34 +92,55 @@ def _refresh(trif, d2f, lethalf, costf, passf, c, lethal_lut, ramp_lut, unknown_
 
 
 @numba.njit(cache=True, nogil=True)
-def _apply_changes(trif, d2f, lethalf, costf, passf, h, w, cells, old, n, off_dy, off_dx, off_d2, lethal_lut,
-                   ramp_lut, unknown_is_lethal, box_pass, box_removed):  # pragma: no cover - compiled
-    """Cells whose tri state changed: a new obstacle stamps its disc of squared distances (lowering only), every
-    changed cell refreshes its own layers, and cells that stopped being obstacles are boxed for a recompute."""
+def _nearest_d2(trif, h, w, y, x, off_dy, off_dx, off_d2, far):  # pragma: no cover - compiled
+    """Squared distance from (y, x) to the nearest OCCUPIED cell within the disc (offsets sorted by d2), else far."""
+    for j in range(off_d2.shape[0]):
+        yy = y + off_dy[j]
+        xx = x + off_dx[j]
+        if 0 <= yy < h and 0 <= xx < w and trif[yy * w + xx] == OCCUPIED:
+            return off_d2[j]
+    return far
+
+
+@numba.njit(cache=True, nogil=True)
+def _apply_changes(trif, d2f, lethalf, costf, passf, h, w, cells, old, n, off_dy, off_dx, off_d2, far, lethal_lut,
+                   ramp_lut, unknown_is_lethal, box_pass):  # pragma: no cover - compiled
+    """Cells whose tri state changed (``trif`` already holds the new states):
+    - a new obstacle stamps its disc, lowering squared distances;
+    - a vanished obstacle re-measures the cells of its disc that it was nearest to (d2 equal to their offset),
+      scanning outward from each to its nearest remaining obstacle (early exit; other cells are unaffected:
+      their nearest obstacle is another one, re-measured in its own turn if it vanished too);
+    - every changed cell refreshes its own layers. ``box_pass`` grows to hold each cell whose passable flag
+      changed."""
     for i in range(n):
         c = cells[i]
         y = c // w
         x = c - y * w
         now_occ = trif[c] == OCCUPIED
         was_occ = old[i] == OCCUPIED
-        if now_occ and not was_occ:
+        if now_occ != was_occ:
             for j in range(off_d2.shape[0]):
                 yy = y + off_dy[j]
                 xx = x + off_dx[j]
-                if 0 <= yy < h and 0 <= xx < w:
-                    nb = yy * w + xx
-                    if off_d2[j] < d2f[nb]:
-                        d2f[nb] = off_d2[j]
-                        if _refresh(trif, d2f, lethalf, costf, passf, nb, lethal_lut, ramp_lut, unknown_is_lethal):
-                            box_pass[0] = min(box_pass[0], yy)
-                            box_pass[1] = max(box_pass[1], yy + 1)
-                            box_pass[2] = min(box_pass[2], xx)
-                            box_pass[3] = max(box_pass[3], xx + 1)
-        elif was_occ and not now_occ:
-            box_removed[0] = min(box_removed[0], y)
-            box_removed[1] = max(box_removed[1], y + 1)
-            box_removed[2] = min(box_removed[2], x)
-            box_removed[3] = max(box_removed[3], x + 1)
+                if not (0 <= yy < h and 0 <= xx < w):
+                    continue
+                nb = yy * w + xx
+                if now_occ:
+                    if off_d2[j] >= d2f[nb]:
+                        continue
+                    d2f[nb] = off_d2[j]
+                else:
+                    if d2f[nb] != off_d2[j]:
+                        continue
+                    fresh = _nearest_d2(trif, h, w, yy, xx, off_dy, off_dx, off_d2, far)
+                    if fresh == d2f[nb]:
+                        continue
+                    d2f[nb] = fresh
+                if _refresh(trif, d2f, lethalf, costf, passf, nb, lethal_lut, ramp_lut, unknown_is_lethal):
+                    box_pass[0] = min(box_pass[0], yy)
+                    box_pass[1] = max(box_pass[1], yy + 1)
+                    box_pass[2] = min(box_pass[2], xx)
+                    box_pass[3] = max(box_pass[3], xx + 1)
         if _refresh(trif, d2f, lethalf, costf, passf, c, lethal_lut, ramp_lut, unknown_is_lethal):
             box_pass[0] = min(box_pass[0], y)
             box_pass[1] = max(box_pass[1], y + 1)
@@ -126,12 +149,7 @@ def _apply_changes(trif, d2f, lethalf, costf, passf, h, w, cells, old, n, off_dy
 
 
 class PlanningLayers:
-    """lethal / cost / passable for a whole grid, kept up to date incrementally.
-
-    The state is the squared distance (cells) to the nearest obstacle, capped just beyond the ramp radius. A cell
-    that becomes OCCUPIED stamps its disc (numba: ~220 cells, lowering only); a cell that stops being OCCUPIED
-    can raise distances, which needs a real recompute: the OpenCV distance transform on its padded box. Layers
-    come from the distance through lookup tables, so the incremental and the full paths agree bit for bit."""
+    """lethal / cost / passable for a whole grid, kept up to date incrementally (see the module docstring)."""
 
     def __init__(self, tri: np.ndarray, resolution_m: float, radii: InflationRadii,
                  unknown_is_lethal: bool = False) -> None:
@@ -149,7 +167,9 @@ class PlanningLayers:
         dy, dx = np.mgrid[-r:r + 1, -r:r + 1]
         d2 = dy * dy + dx * dx
         keep = d2 < self._far
-        self._off = (dy[keep].astype(np.int64), dx[keep].astype(np.int64), d2[keep].astype(np.int32))
+        order = np.argsort(d2[keep], kind="stable")          # nearest first: re-measuring exits early
+        self._off = (dy[keep][order].astype(np.int64), dx[keep][order].astype(np.int64),
+                     d2[keep][order].astype(np.int32))
         self.rebuild(tri)
 
     @property
@@ -188,19 +208,12 @@ class PlanningLayers:
 
     def apply_changes(self, tri: np.ndarray, cells: np.ndarray, old_states: np.ndarray,
                       n: int) -> tuple[int, int, int, int]:
-        """The first ``n`` flat ``cells`` changed tri state (from ``old_states``). Returns a box holding every
-        cell whose ``passable`` changed (for reachability)."""
+        """The first ``n`` flat ``cells`` changed tri state (from ``old_states``; ``tri`` holds the new ones).
+        Returns a box holding every cell whose ``passable`` changed (for reachability)."""
         h, w = tri.shape
         big = np.iinfo(np.int64).max
-        box_pass = np.array([big, -1, big, -1], dtype=np.int64)
-        box_removed = box_pass.copy()
+        box = np.array([big, -1, big, -1], dtype=np.int64)
         _apply_changes(tri.ravel(), self._d2.ravel(), self.lethal.ravel(), self.cost.ravel(), self.passable.ravel(),
-                       h, w, cells, old_states, n, *self._off, self._lethal_lut, self._ramp_lut,
-                       self.unknown_is_lethal, box_pass, box_removed)
-        boxes = [tuple(int(v) for v in box_pass)] if box_pass[1] >= 0 else []
-        if box_removed[1] >= 0:      # obstacles that went away: distances may grow, recompute their windows
-            boxes.append(self.update_window(tri, *(int(v) for v in box_removed)))
-        if not boxes:
-            return 0, 0, 0, 0
-        return (min(b[0] for b in boxes), max(b[1] for b in boxes), min(b[2] for b in boxes),
-                max(b[3] for b in boxes))
+                       h, w, cells, old_states, n, *self._off, np.int32(self._far), self._lethal_lut, self._ramp_lut,
+                       self.unknown_is_lethal, box)
+        return (int(box[0]), int(box[1]), int(box[2]), int(box[3])) if box[1] >= 0 else (0, 0, 0, 0)

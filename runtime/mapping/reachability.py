@@ -34,10 +34,11 @@ _QUEUE_BITS = 16          # 65,536 pending entries per queue; grown (and the cal
 
 
 @numba.njit(cache=True, nogil=True)
-def _dijkstra(dist, w, seeds, seed_units, order, q, mask):  # pragma: no cover - compiled
+def _dijkstra(dist, w, seeds, seed_units, order, q, mask, span):  # pragma: no cover - compiled
     """``dist``: flat int32 over a grid with a BLOCKED 1-cell border, row length ``w``, INF on passable cells on
     entry. Queue entries pack (distance << 32 | cell) in one int64, so comparing entries compares distances.
-    Settled cells are listed in ``order``. Returns the settled count, or -1 on queue overflow."""
+    Settled cells are listed in ``order``, their smallest and largest index in ``span``. Returns the settled
+    count, or -1 on queue overflow."""
     h0 = 0
     t0 = 0
     h1 = 0
@@ -73,6 +74,10 @@ def _dijkstra(dist, w, seeds, seed_units, order, q, mask):  # pragma: no cover -
             continue                      # stale: the cell was settled closer
         order[n] = c
         n += 1
+        if c < span[0]:
+            span[0] = c
+        if c > span[1]:
+            span[1] = c
         dl = dist[c - 1]
         dr = dist[c + 1]
         dd = dist[c - w]
@@ -138,15 +143,20 @@ def _coarsen_into(passable, k, dist, wp, y0, y1, x0, x1):  # pragma: no cover - 
 
 
 @numba.njit(cache=True, nogil=True, fastmath=True)
-def _expand(pflat, h, w, k, dist, wp, scale, oflat):  # pragma: no cover - compiled
-    """oflat[iy*w + ix] = block distance (m) for passable fine cells, inf otherwise (every cell written).
-    Flat 1-D loops: numba vectorises these, not the 2-D form (3x slower measured)."""
+def _expand(pflat, h, w, k, dist, wp, scale, oflat, y_lo, y_hi):  # pragma: no cover - compiled
+    """oflat[iy*w + ix] = block distance (m) for passable fine cells, inf otherwise (every cell written); rows
+    outside [y_lo, y_hi) hold no settled block and are just filled. Flat 1-D loops: numba vectorises these, not
+    the 2-D form (3x slower measured)."""
     inf = np.float32(np.inf)
+    for i in range(0, y_lo * w):
+        oflat[i] = inf
+    for i in range(y_hi * w, h * w):
+        oflat[i] = inf
     cw = (w + k - 1) // k
     cvals = np.empty(cw, np.float32)
     vals = np.empty(cw * k, np.float32)
-    for iy in range(h):
-        if iy % k == 0:
+    for iy in range(y_lo, y_hi):
+        if iy == y_lo or iy % k == 0:
             row = (iy // k + 1) * wp + 1
             for cx in range(cw):
                 d = dist[row + cx]
@@ -209,14 +219,18 @@ class Reachability:
         flat_seeds = np.array([(iy // k + 1) * wp + ix // k + 1 for iy, ix, _ in ok], dtype=np.int64)
         seed_units = np.array([math.floor(d / unit_m) for _, _, d in ok], dtype=np.int32)
         while True:
-            n = _dijkstra(self._dist, wp, flat_seeds, seed_units, self._order, self._queue, (1 << self._bits) - 1)
+            span = np.array([np.iinfo(np.int64).max, -1], dtype=np.int64)
+            n = _dijkstra(self._dist, wp, flat_seeds, seed_units, self._order, self._queue, (1 << self._bits) - 1,
+                          span)
             if n >= 0:
                 break
             self.rebuild(passable)    # the settled list is incomplete after an overflow: start clean
             self._bits += 2           # with a queue big enough for this wavefront
             self._alloc_queues()
+        # fine rows that can hold a settled block (padded block row r covers fine rows (r-1)*k .. r*k-1)
+        y_lo, y_hi = (0, 0) if n == 0 else (min(h, (int(span[0]) // wp - 1) * k), min(h, (int(span[1]) // wp) * k))
         out = np.empty((h, w), dtype=np.float32)
-        _expand(passable.view(np.uint8).ravel(), h, w, k, self._dist, wp, np.float32(unit_m), out.ravel())
+        _expand(passable.view(np.uint8).ravel(), h, w, k, self._dist, wp, np.float32(unit_m), out.ravel(), y_lo, y_hi)
         _reset(self._dist, self._order, n)     # back to INF, so ``update`` may write blocks between calls
         return out
 
