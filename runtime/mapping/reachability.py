@@ -50,6 +50,8 @@ def _dijkstra(dist, w, seeds, seed_units, order, q, mask, span):  # pragma: no c
             q[0, t0 & mask] = (np.int64(seed_units[k]) << 32) | c
             t0 += 1
     n = 0
+    lo = span[0]
+    hi = span[1]
     while h0 < t0 or h1 < t1:
         if t0 - h0 > mask - 4 or t1 - h1 > mask - 4:
             return -1
@@ -74,10 +76,8 @@ def _dijkstra(dist, w, seeds, seed_units, order, q, mask, span):  # pragma: no c
             continue                      # stale: the cell was settled closer
         order[n] = c
         n += 1
-        if c < span[0]:
-            span[0] = c
-        if c > span[1]:
-            span[1] = c
+        lo = min(lo, c)
+        hi = max(hi, c)
         dl = dist[c - 1]
         dr = dist[c + 1]
         dd = dist[c - w]
@@ -119,6 +119,8 @@ def _dijkstra(dist, w, seeds, seed_units, order, q, mask, span):  # pragma: no c
             dist[c + w + 1] = dg
             q[1, t1 & mask] = e | (c + w + 1)
             t1 += 1
+    span[0] = lo
+    span[1] = hi
     return n
 
 
@@ -143,21 +145,17 @@ def _coarsen_into(passable, k, dist, wp, y0, y1, x0, x1):  # pragma: no cover - 
 
 
 @numba.njit(cache=True, nogil=True, fastmath=True)
-def _expand(pflat, h, w, k, dist, wp, scale, oflat, y_lo, y_hi):  # pragma: no cover - compiled
-    """oflat[iy*w + ix] = block distance (m) for passable fine cells, inf otherwise (every cell written); rows
-    outside [y_lo, y_hi) hold no settled block and are just filled. Flat 1-D loops: numba vectorises these, not
-    the 2-D form (3x slower measured)."""
+def _expand(pflat, h, w, k, dist, wp, scale, oflat, y0):  # pragma: no cover - compiled
+    """oflat[iy*w + ix] = block distance (m) for passable fine cells, inf otherwise, for the ``h`` rows starting at
+    fine row ``y0`` (a multiple of k; the flat arrays start there too). Flat 1-D loops: numba vectorises these,
+    not the 2-D form (3x slower measured), nor this one with extra loops in it (5x slower)."""
     inf = np.float32(np.inf)
-    for i in range(0, y_lo * w):
-        oflat[i] = inf
-    for i in range(y_hi * w, h * w):
-        oflat[i] = inf
     cw = (w + k - 1) // k
     cvals = np.empty(cw, np.float32)
     vals = np.empty(cw * k, np.float32)
-    for iy in range(y_lo, y_hi):
-        if iy == y_lo or iy % k == 0:
-            row = (iy // k + 1) * wp + 1
+    for iy in range(h):
+        if iy % k == 0:
+            row = ((iy + y0) // k + 1) * wp + 1
             for cx in range(cw):
                 d = dist[row + cx]
                 cvals[cx] = inf if (d == 2147483647 or d < 0) else np.float32(d) * scale
@@ -230,7 +228,10 @@ class Reachability:
         # fine rows that can hold a settled block (padded block row r covers fine rows (r-1)*k .. r*k-1)
         y_lo, y_hi = (0, 0) if n == 0 else (min(h, (int(span[0]) // wp - 1) * k), min(h, (int(span[1]) // wp) * k))
         out = np.empty((h, w), dtype=np.float32)
-        _expand(passable.view(np.uint8).ravel(), h, w, k, self._dist, wp, np.float32(unit_m), out.ravel(), y_lo, y_hi)
+        out[:y_lo] = np.inf
+        out[y_hi:] = np.inf
+        _expand(passable[y_lo:y_hi].view(np.uint8).ravel(), y_hi - y_lo, w, k, self._dist, wp, np.float32(unit_m),
+                out[y_lo:y_hi].ravel(), y_lo)
         _reset(self._dist, self._order, n)     # back to INF, so ``update`` may write blocks between calls
         return out
 
