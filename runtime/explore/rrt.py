@@ -40,8 +40,8 @@ NAME = "rrt"
 
 
 def occupancy_value(cost: np.ndarray) -> np.ndarray:
-    """costmap_2d's OccupancyGrid translation of cost values: 0 -> 0, 1..252 -> 1..97, 253 -> 99, 254 -> 100,
-    255 (unknown) -> -1."""
+    """costmap_2d's OccupancyGrid translation of cost values: 0 -> 0, 1..252 -> 1 + 97 (c - 1) / 251 (1..98),
+    253 -> 99, 254 -> 100, 255 (unknown) -> -1. A threshold of 70 drops costs of 183 and above."""
     c = np.asarray(cost).astype(np.int64)
     out = 1 + (97 * (c - 1)) // 251
     out = np.where(c == 0, 0, out)
