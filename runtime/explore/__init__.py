@@ -11,5 +11,12 @@ from __future__ import annotations
 from .base import OUTCOMES, Considered, Explorer, UnknownExplorer, explorer_names, make_explorer
 from .config import ExploreConfig, explore_config_from_toml, load_explore_config
 
+
+def warm_up() -> float:
+    """Compile (or load from numba's cache) every explorer kernel; returns seconds (see warmup.py)."""
+    from .warmup import warm_up as run
+    return run()
+
+
 __all__ = ["OUTCOMES", "Considered", "Explorer", "UnknownExplorer", "explorer_names", "make_explorer",
-           "ExploreConfig", "explore_config_from_toml", "load_explore_config"]
+           "ExploreConfig", "explore_config_from_toml", "load_explore_config", "warm_up"]
