@@ -4,12 +4,13 @@ Each beam runs from its own origin cell (the sensor at the beam's firing time, s
 correctly) to its end cell: cells before the end get ``l_miss``; the end cell gets ``l_hit`` if the beam returned,
 ``l_miss`` if it is a full-mapping "no return" beam cut at the effective range. Every cell is updated at most once
 per scan and a hit wins over a miss (a wall cell crossed by a neighbouring beam's free path stays a wall), as in
-OctoMap's ``computeUpdate``. Traversal is integer Bresenham with the update inlined in the loop, which measured
-6.5x faster here than calling a helper per cell (stack-measurements.md §6) and 8x faster than numpy DDA.
+OctoMap's ``computeUpdate``.
 
-Along with the update the kernel keeps the tri-state view, the count of known cells and the box of cells whose
-tri state changed (so inflation only redoes that window), and sums the entropy change over the cells it touched:
-unchanged cells add exactly 0.
+Two passes: ``_collect`` walks every beam (integer Bresenham on flat indices) and lists each cell once, misses
+then hits; ``_apply`` updates the listed cells. No per-cell call takes arrays (a helper call per cell measured
+6.5x slower, stack-measurements.md §6). Along with the update, ``_apply`` keeps the tri-state view, the count of
+known cells, the list of cells whose tri state changed (so inflation only redoes those) and the entropy change
+summed over the cells the scan touched: unchanged (e.g. saturated) cells add exactly 0.
 
 numba, not OpenCV line drawing: ``cv2.line`` could rasterise beams but cannot do "once per scan, hit wins" nor the
 per-cell entropy bookkeeping, and 720 separate calls would cost more than the whole kernel.
@@ -139,8 +140,9 @@ def integrate_beams(lo, tri, stamp, mark, y0s, x0s, y1s, x1s, hit, params, stats
     params = (l_min, l_max, l_occupied, l_free, l_hit, l_miss) as float32; ``stamp`` marks cells touched by scan
     ``mark`` (3*mark: missed, 3*mark+1: hit claimed, 3*mark+2: hit listed; anything below 3*mark is from an
     earlier scan, so marks must increase by 1 per scan). stats/box are float64 / int64 accumulators; ``cells``,
-    ``tri_cells`` (int64) and ``tri_old`` (uint8) buffers with room for every step of every beam (``steps_bound``). Flat indices throughout: 2-D indexing
-    with signed indices costs wrap-around checks in the hottest loop."""
+    ``tri_cells`` (int64) and ``tri_old`` (uint8) are buffers with room for every step of every beam
+    (``steps_bound``). Flat indices throughout: 2-D indexing with signed indices costs wrap-around checks in the
+    hottest loop."""
     w = lo.shape[1]
     n_miss, n_total = _collect(stamp.ravel(), w, mark, y0s, x0s, y1s, x1s, hit, cells)
     _apply(lo.ravel(), tri.ravel(), w, cells, n_miss, n_total, params, stats, box, tri_cells, tri_old)
