@@ -186,3 +186,34 @@ def test_from_tri_round_trips_the_tri_state():
     grid = LogOddsGrid.from_tri(tri, GridGeometry(0.05, 0.0, 0.0, 10, 12), MappingConfig())
     np.testing.assert_array_equal(grid.tri, tri)
     assert grid.known_cells == 12 + 12
+
+
+@pytest.mark.parametrize("stop", [True, False])
+def test_a_no_return_beam_does_not_clear_behind_a_known_wall(stop):
+    grid = LogOddsGrid(MappingConfig(initial_size_m=12.0, no_return_stops_at_occupied=stop))
+    o = np.array([0.025])
+    wall_x = np.array([2.025])
+    for _ in range(4):                                   # a wall cell 2 m ahead, well established
+        grid.integrate(o, o, wall_x, o, np.array([True]))
+    g = grid.geometry
+    wall = g.cell_of(2.025, 0.025)
+    behind = g.cell_of(3.025, 0.025)
+    assert grid.tri[wall] == OCCUPIED
+    # a dropout: the same direction reports nothing within 4 m
+    grid.integrate(o, o, np.array([4.025]), o, np.array([False]))
+    assert grid.tri[wall] == OCCUPIED                   # lowered once, still a wall
+    assert grid.logodds[wall] < MappingConfig().l_max
+    assert grid.tri[g.cell_of(1.0, 0.025)] == FREE      # the free space before it is still cleared
+    assert grid.tri[behind] == (UNKNOWN if stop else FREE)
+
+
+def test_a_wall_that_went_away_is_eroded_then_cleared_through():
+    grid = LogOddsGrid(MappingConfig(initial_size_m=12.0))
+    o = np.array([0.025])
+    for _ in range(4):
+        grid.integrate(o, o, np.array([2.025]), o, np.array([True]))
+    g = grid.geometry
+    for _ in range(10):                                  # the wall is gone: nothing returns any more
+        grid.integrate(o, o, np.array([4.025]), o, np.array([False]))
+    assert grid.tri[g.cell_of(2.025, 0.025)] == FREE
+    assert grid.tri[g.cell_of(3.025, 0.025)] == FREE

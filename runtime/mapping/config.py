@@ -71,6 +71,9 @@ class BoundaryConfig:
 class MappingConfig:
     resolution_m: float = 0.05
     mode: Literal["full", "semi"] = "full"   # full: no-return beams clear to max range; semi: they are ignored
+    # full mode: a no-return beam stops at the first cell already OCCUPIED (it cannot have passed through it), so
+    # dropouts never clear space behind known walls; False = the paper's literal rule (clear to max range)
+    no_return_stops_at_occupied: bool = True
     p_hit: float = 0.70
     p_miss: float = 0.40
     p_clamp_min: float = 0.12

@@ -111,7 +111,8 @@ class LogOddsGrid:
         stats = np.zeros(5, dtype=np.float64)
         box = empty_box()
         integrate_beams(self.logodds, self.tri, self._stamp, self._mark, y0, x0, y1, x1, hit, self._params,
-                        stats, box, self._cells, self._tri_cells, self._tri_old)
+                        stats, box, self._cells, self._tri_cells, self._tri_old,
+                        self.config.no_return_stops_at_occupied)
         self._n_tri = int(stats[S_TRI_CHANGED])
         self.known_cells += int(stats[S_KNOWN_DELTA])
         tri_box = (int(box[B_Y0]), int(box[B_Y1]), int(box[B_X0]), int(box[B_X1])) if box[B_Y1] >= 0 else (0, 0, 0, 0)

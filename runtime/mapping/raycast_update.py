@@ -6,6 +6,11 @@ correctly) to its end cell: cells before the end get ``l_miss``; the end cell ge
 per scan and a hit wins over a miss (a wall cell crossed by a neighbouring beam's free path stays a wall), as in
 OctoMap's ``computeUpdate``.
 
+A no-return beam cannot have passed through a cell the map already holds as OCCUPIED, so by default it stops
+there (lowering it once; a wall that really went away erodes over a few scans and is then cleared through).
+Without that, every dropout (a bin whose returns all went missing) would clear 4 m of space behind a known wall
+-- the paper's literal rule, kept as ``MappingConfig.no_return_stops_at_occupied = False``.
+
 Two passes: ``_collect`` walks every beam (integer Bresenham on flat indices) and lists each cell once, misses
 then hits; ``_apply`` updates the listed cells. No per-cell call takes arrays (a helper call per cell measured
 6.5x slower, stack-measurements.md §6). Along with the update, ``_apply`` keeps the tri-state view, the count of
@@ -41,8 +46,9 @@ def _state(l, l_occupied, l_free):  # pragma: no cover - compiled (scalars only:
 
 
 @numba.njit(cache=True, nogil=True)
-def _collect(stf, w, mark, y0s, x0s, y1s, x1s, hit, cells):  # pragma: no cover - compiled
-    """List this scan's cells once each: misses first, then hits; returns (n_miss, n_total)."""
+def _collect(stf, trif, w, mark, y0s, x0s, y1s, x1s, hit, cells, stop_at_occupied):  # pragma: no cover
+    """List this scan's cells once each: misses first, then hits; returns (n_miss, n_total). With
+    ``stop_at_occupied`` a no-return beam ends at the first cell the map holds as OCCUPIED (lowering it once)."""
     mark_miss = 3 * mark
     mark_hit = mark_miss + 1
     n = y0s.shape[0]
@@ -70,7 +76,7 @@ def _collect(stf, w, mark, y0s, x0s, y1s, x1s, hit, cells):  # pragma: no cover 
                 stf[c] = mark_miss
                 cells[m] = c
                 m += 1
-            if at_end:
+            if at_end or (stop_at_occupied and not hit[k] and trif[c] == OCCUPIED):
                 break
             e2 = 2 * err
             if e2 >= dy:
@@ -134,7 +140,8 @@ def _apply(lof, trif, w, cells, n_miss, n_total, params, stats, box, tri_cells, 
     box[0], box[1], box[2], box[3] = by0, by1, bx0, bx1
 
 
-def integrate_beams(lo, tri, stamp, mark, y0s, x0s, y1s, x1s, hit, params, stats, box, cells, tri_cells, tri_old):
+def integrate_beams(lo, tri, stamp, mark, y0s, x0s, y1s, x1s, hit, params, stats, box, cells, tri_cells, tri_old,
+                    stop_at_occupied=True):
     """Update ``lo``/``tri`` in place for beams (y0, x0) -> (y1, x1) in cell indices (all inside the grid).
 
     params = (l_min, l_max, l_occupied, l_free, l_hit, l_miss) as float32; ``stamp`` marks cells touched by scan
@@ -144,7 +151,8 @@ def integrate_beams(lo, tri, stamp, mark, y0s, x0s, y1s, x1s, hit, params, stats
     (``steps_bound``). Flat indices throughout: 2-D indexing with signed indices costs wrap-around checks in the
     hottest loop."""
     w = lo.shape[1]
-    n_miss, n_total = _collect(stamp.ravel(), w, mark, y0s, x0s, y1s, x1s, hit, cells)
+    n_miss, n_total = _collect(stamp.ravel(), tri.ravel(), w, mark, y0s, x0s, y1s, x1s, hit, cells,
+                               stop_at_occupied)
     _apply(lo.ravel(), tri.ravel(), w, cells, n_miss, n_total, params, stats, box, tri_cells, tri_old)
 
 
