@@ -106,3 +106,26 @@ class RateKeeper:
             self._next_s += self.period_s
         self._frame_start_s = self.clock.now()
         return late
+
+
+class ScaledClock:
+    """Host monotonic time run ``speed`` times faster, counted from ``epoch_monotonic_s`` (sim time 0): the
+    simulator's realtime mode, where two processes that agree on the epoch share one sim clock through the host's
+    CLOCK_MONOTONIC. ``sleep`` waits the wall time a sim interval takes; ``at`` converts a monotonic stamp (a
+    kernel receive time) to this clock."""
+
+    def __init__(self, speed: float = 1.0, epoch_monotonic_s: float | None = None) -> None:
+        if not speed > 0:
+            raise ValueError(f"speed must be > 0 (got {speed})")
+        self.speed = float(speed)
+        self.epoch_monotonic_s = time.monotonic() if epoch_monotonic_s is None else float(epoch_monotonic_s)
+
+    def now(self) -> float:
+        return self.at(time.monotonic())
+
+    def at(self, monotonic_s: float) -> float:
+        return (monotonic_s - self.epoch_monotonic_s) * self.speed
+
+    def sleep(self, seconds: float) -> None:
+        if seconds > 0:
+            time.sleep(seconds / self.speed)
