@@ -218,3 +218,19 @@ def test_frontiers_outside_the_boundary_are_ignored():
     e = FrontierExplorer(ExploreConfig())
     goal = e.step(snapshot(tri2, (7.2, 1.5), boundary=inside), 0.0, 0.0)
     assert isinstance(goal, Goal) and goal.x_m > 7.4              # not the nearer left end
+
+
+def test_passable_cost_is_free_and_outside_the_inflation():
+    """The masks rely on the cost layer's contract: cost <= 252 exactly where FREE and not lethal."""
+    for tri in (corridor(), behind_the_wall()):
+        snap = snapshot(tri, (4.5, 1.0))
+        np.testing.assert_array_equal(snap.cost <= 252, (snap.tri == FREE) & ~snap.lethal)
+
+
+def test_groups_out_of_reach_are_dropped():
+    tri = behind_the_wall()
+    tri[105:135, 100:106] = OCCUPIED                              # close the door: the pocket is cut off
+    snap = snapshot(tri, (4.5, 1.0))
+    result = rescue(snap)
+    assert result.cells.shape[0] > 0 and (result.cells[:, 1] < 100).all()
+    assert np.isfinite(snap.reach_m[result.cells[:, 0], result.cells[:, 1]]).all()

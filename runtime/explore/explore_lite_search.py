@@ -225,6 +225,7 @@ class FrontierSearch:
         self.exclude_initial = exclude_initial
         self._lut = costmap_lut()
         self._n = -1
+        self._cm_of: tuple[object, np.ndarray] | None = None   # (tri it was made from, char map)
 
     def _scratch(self, n: int) -> None:
         if n != self._n:
@@ -234,12 +235,19 @@ class FrontierSearch:
             self._fcells = np.empty(n, dtype=np.int64)
             self._n = n
 
+    def _char_map(self, tri: np.ndarray) -> np.ndarray:
+        """The costmap's char map, translated once per map (the original's costmap client does it when a map
+        arrives, not per decision); snapshots are read-only, so the same array is the same map."""
+        if self._cm_of is None or self._cm_of[0] is not tri:
+            self._cm_of = (tri, cv2.LUT(np.ascontiguousarray(tri), self._lut).ravel())
+        return self._cm_of[1]
+
     def search(self, snapshot: MapSnapshot) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         geo = snapshot.geometry
         iy, ix = snapshot.robot_cell
         if not geo.contains(iy, ix):      # "Robot out of costmap bounds, cannot search for frontiers"
             return np.zeros((0, 8)), np.zeros(0, np.int64), np.zeros(1, np.int64)
-        cm = cv2.LUT(np.ascontiguousarray(snapshot.tri), self._lut).ravel()   # the costmap's char map
+        cm = self._char_map(snapshot.tri)
         self._scratch(cm.shape[0])
         pos = iy * geo.width + ix
         starts, _ = _search(cm, pos, geo.width, self._visited, self._flag, self._queue, self._fcells)

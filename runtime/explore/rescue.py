@@ -28,7 +28,7 @@ import numpy as np
 
 from ..mapping.snapshot import MapSnapshot
 from .config import FrontierConfig
-from .frontier_cells import _flood_groups, frontier_crop
+from .frontier_cells import _flood_groups, anything_reachable, frontier_crop
 from .meanshift import mean_shift_core, nearest_centre
 
 
@@ -135,7 +135,7 @@ def _clusters(crop, found, y0, x0, min_cells, block, res, ox, oy, bandwidth, max
               gain_weight):  # pragma: no cover - compiled
     """Everything after the mask, in one compiled call: groups, per-group downsampling, bin seeds, Mean-Shift,
     cluster sizes, candidate cells, path distances and costs."""
-    cells, labels, sizes = _flood_groups(crop, found, min_cells)
+    cells, labels, sizes = _flood_groups(crop, found, min_cells, reach, y0, x0)
     for i in range(cells.shape[0]):
         cells[i, 0] += y0
         cells[i, 1] += x0
@@ -174,11 +174,13 @@ def rescue(snapshot: MapSnapshot, config: FrontierConfig | None = None) -> Rescu
     found = cv2.findNonZero(crop) if crop.size else None
     if found is None:
         z = np.zeros((0, 2), np.int32)
-        return _empty(z, np.zeros(0, np.int32), 0, crop.size > 0)
+        return _empty(z, np.zeros(0, np.int32), 0, anything_reachable(snapshot))
     block = max(1, int(round(cfg.block_m / res)))
     (cells, labels, sizes, pts, wts, centres, goal_cells, goals, path, size_m, cost) = _clusters(
         crop, found.reshape(-1, 2), y0, x0, min_cells, block, res, geo.origin_x_m, geo.origin_y_m,
         float(cfg.bandwidth_m), int(cfg.max_iter), float(cfg.merge_m), snapshot.reach_m, float(cfg.gain_weight))
+    if cells.shape[0] == 0:
+        return _empty(cells, labels, 0, anything_reachable(snapshot))
     return RescueResult(cells, labels, int(sizes.shape[0]), pts, wts, centres, goal_cells, goals, path, size_m,
                         cost, np.argsort(cost, kind="stable"))
 
