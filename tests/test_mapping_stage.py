@@ -169,3 +169,16 @@ def test_config_limits_pose_extrapolation():
     stage = MapStage(MappingConfig(max_pose_extrapolation_s=0.15))    # ... the stage allows 0.15 s
     assert stage.step(planar_scan(truth, (0, 0, 0), stamp_s=0.2), poses, 0.2).skipped is None
     assert stage.step(planar_scan(truth, (0, 0, 0), stamp_s=0.3), poses, 0.3).skipped == "pose_unavailable"
+
+
+def test_incremental_reach_equals_a_fresh_computation():
+    from runtime.mapping.layers import reach_seeds
+    from runtime.mapping.reachability import Reachability
+    truth = room(6.0)
+    stage = MapStage()
+    update = drive(stage, truth, constant_velocity(-1.5, -1.0, 0.5, 1.0, 0.6), 8)
+    s = update.snapshot
+    seeds = reach_seeds(stage.layers.passable, s.geometry, s.robot_xy_m, 0.35)
+    fresh = Reachability(2).field(stage.layers.passable.copy(), seeds, 0.05)
+    np.testing.assert_array_equal(s.reach_m, fresh)
+    assert np.isfinite(fresh).sum() > 2000

@@ -4,8 +4,8 @@ Exact 8-connected Dijkstra in numba. With only two edge weights (orthogonal 12 u
 diagonal/orthogonal = 1.4167 vs sqrt(2): at most 0.2 % long) Dijkstra needs no heap: two FIFO queues, one per
 weight, each stay sorted by distance because cells leave in distance order, so popping the smaller head is exact
 (a two-bucket Dial's algorithm). Each cell is settled once and every operation is O(1). The search grid carries a
-one-cell impassable border, so the inner loop has no bounds checks; its distance buffer is reused and only the
-cells the previous call settled are reset.
+one-cell impassable border, so the inner loop has no bounds checks; its distance buffer is reused, and the pass
+that writes the output resets it on the way.
 
 A diagonal step is allowed only when both orthogonal cells beside it are passable (no corner cutting), so a
 finite reach is a path under either planner convention.
@@ -34,11 +34,10 @@ _QUEUE_BITS = 16          # 65,536 pending entries per queue; grown (and the cal
 
 
 @numba.njit(cache=True, nogil=True)
-def _dijkstra(dist, w, seeds, seed_units, order, q, mask, span):  # pragma: no cover - compiled
+def _dijkstra(dist, w, seeds, seed_units, q, mask, span):  # pragma: no cover - compiled
     """``dist``: flat int32 over a grid with a BLOCKED 1-cell border, row length ``w``, INF on passable cells on
     entry. Queue entries pack (distance << 32 | cell) in one int64, so comparing entries compares distances.
-    Settled cells are listed in ``order``, their smallest and largest index in ``span``. Returns the settled
-    count, or -1 on queue overflow."""
+    The smallest and largest settled index go to ``span``. Returns the settled count, or -1 on queue overflow."""
     h0 = 0
     t0 = 0
     h1 = 0
@@ -74,7 +73,6 @@ def _dijkstra(dist, w, seeds, seed_units, order, q, mask, span):  # pragma: no c
         c = np.int64(v & 0xFFFFFFFF)
         if d > dist[c]:
             continue                      # stale: the cell was settled closer
-        order[n] = c
         n += 1
         lo = min(lo, c)
         hi = max(hi, c)
@@ -125,12 +123,6 @@ def _dijkstra(dist, w, seeds, seed_units, order, q, mask, span):  # pragma: no c
 
 
 @numba.njit(cache=True, nogil=True)
-def _reset(dist, order, n):  # pragma: no cover - compiled
-    for k in range(n):
-        dist[order[k]] = 2147483647
-
-
-@numba.njit(cache=True, nogil=True)
 def _coarsen_into(passable, k, dist, wp, y0, y1, x0, x1):  # pragma: no cover - compiled
     """Block (cy, cx) in [y0, y1) x [x0, x1): INF if any of its k x k cells is passable, else BLOCKED."""
     h, w = passable.shape
@@ -147,8 +139,10 @@ def _coarsen_into(passable, k, dist, wp, y0, y1, x0, x1):  # pragma: no cover - 
 @numba.njit(cache=True, nogil=True, fastmath=True)
 def _expand(pflat, h, w, k, dist, wp, scale, oflat, y0):  # pragma: no cover - compiled
     """oflat[iy*w + ix] = block distance (m) for passable fine cells, inf otherwise, for the ``h`` rows starting at
-    fine row ``y0`` (a multiple of k; the flat arrays start there too). Flat 1-D loops: numba vectorises these,
-    not the 2-D form (3x slower measured), nor this one with extra loops in it (5x slower)."""
+    fine row ``y0`` (a multiple of k; the flat arrays start there too), resetting every passable block it reads
+    back to INF (the rows cover every settled block, so ``dist`` is clean for the next call without a list of
+    settled cells). Flat 1-D loops: numba vectorises these, not the 2-D form (3x slower measured), nor this one
+    with extra loops in it (5x slower)."""
     inf = np.float32(np.inf)
     cw = (w + k - 1) // k
     cvals = np.empty(cw, np.float32)
@@ -159,6 +153,8 @@ def _expand(pflat, h, w, k, dist, wp, scale, oflat, y0):  # pragma: no cover - c
             for cx in range(cw):
                 d = dist[row + cx]
                 cvals[cx] = inf if (d == 2147483647 or d < 0) else np.float32(d) * scale
+                if d >= 0:
+                    dist[row + cx] = 2147483647
             for j in range(k):
                 for cx in range(cw):
                     vals[cx * k + j] = cvals[cx]
@@ -191,7 +187,6 @@ class Reachability:
         self._wp = cw + 2
         self._dist = np.full((ch + 2) * (cw + 2), BLOCKED, dtype=np.int32)
         _coarsen_into(passable, k, self._dist, self._wp, 0, ch, 0, cw)
-        self._order = np.empty(self._dist.size, dtype=np.int32)
         self._fine_shape = (h, w)
 
     def update(self, passable: np.ndarray, y0: int, y1: int, x0: int, x1: int) -> None:
@@ -218,11 +213,10 @@ class Reachability:
         seed_units = np.array([math.floor(d / unit_m) for _, _, d in ok], dtype=np.int32)
         while True:
             span = np.array([np.iinfo(np.int64).max, -1], dtype=np.int64)
-            n = _dijkstra(self._dist, wp, flat_seeds, seed_units, self._order, self._queue, (1 << self._bits) - 1,
-                          span)
+            n = _dijkstra(self._dist, wp, flat_seeds, seed_units, self._queue, (1 << self._bits) - 1, span)
             if n >= 0:
                 break
-            self.rebuild(passable)    # the settled list is incomplete after an overflow: start clean
+            self.rebuild(passable)    # an overflow leaves labels outside the settled span: start clean
             self._bits += 2           # with a queue big enough for this wavefront
             self._alloc_queues()
         # fine rows that can hold a settled block (padded block row r covers fine rows (r-1)*k .. r*k-1)
@@ -232,7 +226,6 @@ class Reachability:
         out[y_hi:] = np.inf
         _expand(passable[y_lo:y_hi].view(np.uint8).ravel(), y_hi - y_lo, w, k, self._dist, wp, np.float32(unit_m),
                 out[y_lo:y_hi].ravel(), y_lo)
-        _reset(self._dist, self._order, n)     # back to INF, so ``update`` may write blocks between calls
         return out
 
 
