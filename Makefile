@@ -13,11 +13,8 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-DEMO_CAPTURE := tests/fixtures/vlp16/opendlv_vlp16_sampleshort_strongest.pcap
-
 demo: $(STAMP)
-	$(VENV)/bin/hexplore lidar decode $(DEMO_CAPTURE) --out out/demo/points.npz
-	$(VENV)/bin/hexplore lidar info $(DEMO_CAPTURE)
+	$(VENV)/bin/hexplore demo --out out/demo
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q
