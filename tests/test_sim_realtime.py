@@ -63,10 +63,11 @@ def processes_mentioning(text: str) -> list[int]:
     return found
 
 
-def realtime(tmp_path: Path, sensor: str = "packets", speed: float = 3.0, sim_s: float = 10.0, **spec_kw):
+def realtime(tmp_path: Path, sensor: str = "packets", speed: float = 3.0, sim_s: float = 10.0, record=None,
+             **spec_kw):
     settings, sim = consistent(Settings(), SimSensorConfig(), sensor)
     spec = RunSpec(DEMO, max_sim_s=sim_s, **spec_kw)
-    return RealtimeSim(spec, settings, sim, RealtimeOptions(speed=speed, work_dir=tmp_path / "rt"))
+    return RealtimeSim(spec, settings, sim, RealtimeOptions(speed=speed, work_dir=tmp_path / "rt"), record)
 
 
 def run_and_reap(rt: RealtimeSim):
@@ -200,7 +201,7 @@ def test_clip_trajectory_ends_at_the_run_end():
 
 # ------------------------------------------------------------------------------------------------ two processes
 def test_realtime_packets_across_two_processes(tmp_path):
-    rt = realtime(tmp_path, "packets", speed=4.0, sim_s=8.0)
+    rt = realtime(tmp_path, "packets", speed=4.0, sim_s=8.0, record=tmp_path / "rec")
     result = run_and_reap(rt)
     assert_ran_across_processes(result, rt)
     rtx = result.realtime
@@ -210,6 +211,14 @@ def test_realtime_packets_across_two_processes(tmp_path):
     assert lidar["kernel_drops"] == 0 and lidar["missing"] <= 0.01 * lidar["received"]
     assert rtx["devices"]["send"]["packets_sent"] >= lidar["received"]
     assert result.runtime.revolutions >= 9 * result.sim_s * 0.9
+    assert 0 < rtx["control_hz"] <= 20.5 and 0 < rtx["runtime_step_hz"] <= 100.5
+    # --record: what the runtime received, on the sim clock (pcap time = sim epoch + t)
+    meta = json.loads((tmp_path / "rec" / "meta.json").read_text())
+    assert meta["mode"] == "realtime" and meta["lidar_packets"] == lidar["received"]
+    can_lines = (tmp_path / "rec" / "can.log").read_text().splitlines()
+    assert any(ln.endswith(" T") for ln in can_lines) and any(ln.endswith(" R") for ln in can_lines)
+    first_t = float(can_lines[0].split(")")[0].strip("("))
+    assert 0 <= first_t - 1_765_600_000.0 <= result.sim_s
     ports = rtx["ports"]
     assert ports["lidar"] not in (2368, 8308) and ports["can_port"] != 43113 and ports["link"] is None
 
@@ -261,10 +270,10 @@ def test_a_dead_devices_process_is_an_error(tmp_path, monkeypatch):
 
 
 # ------------------------------------------------------------------------------------------------ the CLI alone
-def _devices(tmp_path: Path, *extra: str, speed: float = 2.0) -> tuple[subprocess.Popen, dict]:
+def _devices(tmp_path: Path, *extra: str, speed: float = 2.0, name: str = "truth") -> tuple[subprocess.Popen, dict]:
     env = {k: v for k, v in os.environ.items() if k != "HEXPLORE_DEBUG"}
     proc = subprocess.Popen([sys.executable, "-m", "runtime.cli", "sim", "devices", "--map", str(DEMO),
-                             "--speed", str(speed), "--truth-out", str(tmp_path / "truth.json"), *extra],
+                             "--speed", str(speed), "--truth-out", str(tmp_path / f"{name}.json"), *extra],
                             cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env=env)
     line = proc.stdout.readline()
@@ -278,45 +287,55 @@ def _reap(proc: subprocess.Popen) -> None:
     proc.wait()
 
 
-def test_devices_alone_drive_a_live_driver_and_stop_on_the_stop_file(tmp_path):
-    udp = UdpSource("127.0.0.1", data_port=0, position_port=None)
-    can_port, group = free_udp_port(), random_group()
+def test_devices_alone_drive_a_live_driver_and_parallel_instances_never_cross(tmp_path):
+    """Two devices processes side by side, each on its own ports; a live driver drives only the first."""
+    udp_a = UdpSource("127.0.0.1", data_port=0, position_port=None)
+    udp_b = UdpSource("127.0.0.1", data_port=0, position_port=None)
+    can_a, can_b = free_udp_port(), free_udp_port()
+    group = random_group()              # the same group on purpose: the per-instance port alone must isolate
     stop_file = tmp_path / "stop"
-    proc, info = _devices(tmp_path, "--lidar-port", str(udp.data_port), "--can-port", str(can_port),
-                          "--can-group", group, "--stop-file", str(stop_file))
-    drv = None
+    procs, drv = [], None
     try:
-        assert info["lidar_port"] == udp.data_port and info["can_port"] == can_port and info["pid"] == proc.pid
+        for name, udp, port in (("a", udp_a, can_a), ("b", udp_b, can_b)):
+            procs.append(_devices(tmp_path, "--lidar-port", str(udp.data_port), "--can-port", str(port),
+                                  "--can-group", group, "--stop-file", str(stop_file), name=name))
+        (proc, info), (proc_b, _) = procs
+        assert info["lidar_port"] == udp_a.data_port and info["can_port"] == can_a and info["pid"] == proc.pid
         started = json.loads(proc.stdout.readline()[len("started "):])
         clock = ScaledClock(started["speed"], started["epoch_monotonic_s"])
-        cfg = BaseConfig(bus=BusConfig(interface="udp_multicast", channel=group, port=can_port, hop_limit=0))
+        cfg = BaseConfig(bus=BusConfig(interface="udp_multicast", channel=group, port=can_a, hop_limit=0))
         drv = ScoutBaseDriver(cfg).start()
         front, revolutions, packets = Vlp16FrontEnd(), [], 0
         end = time.monotonic() + 1.5
         while time.monotonic() < end:
             drv.command(0.2, 0.0)
-            batch = udp.read(2000, 0.02)
+            batch = udp_a.read(2000, 0.02)
             packets += len(batch)
             revolutions += front.step(batch)
         drv.stop_motion()
         sim_at_stop = clock.now()
+        packets_b = len(udp_b.read(100_000, 0.0))
         stop_file.write_text("")
         out, err = proc.communicate(timeout=10)
+        proc_b.communicate(timeout=10)
     finally:
         if drv is not None:
             drv.close()
-        udp.close()
-        _reap(proc)
-    assert proc.returncode == 0, err[-500:]
+        udp_a.close(), udp_b.close()
+        for p, _ in procs:
+            _reap(p)
+    assert proc.returncode == 0 and proc_b.returncode == 0, err[-500:]
     stats = json.loads(out.strip().splitlines()[-1][len("stopped "):])
-    truth = read_truth(tmp_path / "truth.json")
+    truth, truth_b = read_truth(tmp_path / "a.json"), read_truth(tmp_path / "b.json")
     traj = truth["trajectory"]
     assert truth["stats"]["base"]["commands_received"] > 20 and stats["base"]["mode"] == 1
+    assert truth_b["stats"]["base"]["commands_received"] == 0 and truth_b["stats"]["base"]["mode"] == 0
+    assert truth_b["stats"]["base"]["distance_m"] == 0.0
     assert traj[-1, 0] == pytest.approx(sim_at_stop, abs=0.6)      # 2x sim clock, a stop-file poll away
     forward = np.hypot(traj[-1, 1] - traj[0, 1], traj[-1, 2] - traj[0, 2])
     assert 0.15 < forward < 0.2 * traj[-1, 0] + 0.05                # moved, at most at the commanded speed
     assert packets >= 0.8 * 753.5 * 1.5 * 2.0 * 0.8 and all(r.points.x_m.size > 100 for r in revolutions[1:])
-    assert len(revolutions) >= 10
+    assert len(revolutions) >= 10 and packets_b > 0                 # each sensor to its own port
 
 
 def test_devices_stop_when_the_parent_closes_stdin(tmp_path):

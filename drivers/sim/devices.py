@@ -204,6 +204,7 @@ class DevicesProcess:
             "real_time_factor": round(d.t / self.wall_s, 3) if self.wall_s > 0 else None,
             "busy_fraction": round(self.busy_s / self.wall_s, 4) if self.wall_s > 0 else None,
             "ticks": ks.frames if ks else 0,
+            "tick_hz": round(ks.frames / d.t, 2) if ks and d.t > 0 else None,     # per sim second
             "rate_keeper": _keeper_stats(k),
             "collisions": d.collisions, "refused_moves": len(self.world.collisions),
             "base": {"commands_received": base.commands_received, "timeouts": base.timeouts, "mode": base.mode,

@@ -22,7 +22,7 @@ import json
 import math
 import os
 import queue
-import random
+import secrets
 import shutil
 import signal
 import socket
@@ -207,7 +207,7 @@ def free_udp_port() -> int:
 
 def random_group() -> str:
     """An administratively scoped IPv4 group of our own (the port already isolates; this is belt and braces)."""
-    return f"239.255.{random.randrange(1, 255)}.{random.randrange(1, 255)}"
+    return f"239.255.{1 + secrets.randbelow(254)}.{1 + secrets.randbelow(254)}"
 
 
 @dataclass
@@ -399,6 +399,10 @@ class RealtimeSim:
         realtime = {"speed": self.options.speed, "sim_s": round(sim_end, 3), "wall_s": round(wall_s, 3),
                     "real_time_factor": round(sim_end / wall_s, 3) if wall_s > 0 else None,
                     "runtime_busy_fraction": round(busy / wall_s, 4) if wall_s > 0 else None,
+                    # steps and control cycles per sim second: below 1/tick_s and 1/control_period_s the runtime
+                    # did not keep up with the speed (the rate keeper skips slots rather than burst)
+                    "runtime_step_hz": round(ks.frames / sim_end, 2) if sim_end > 0 else None,
+                    "control_hz": round(runtime.times.calls["control"] / sim_end, 2) if sim_end > 0 else None,
                     "runtime_rate_keeper": {"rate_hz": round(1.0 / keeper.period_s, 3), "frames": ks.frames,
                                             "lagged_frames": ks.lagged_frames, "overruns": ks.overruns,
                                             "max_lag_s": round(ks.max_lag_s, 6),
