@@ -108,6 +108,7 @@ def summarize(result: RunResult, mode: str) -> dict:
             "travelled_odometry_m": round(autonomy.travelled_m, 3),
             "stage_times": result.stage_times,
             "events": _event_counts(result),
+            "realtime": getattr(result, "realtime", None),
         },
     }
 
