@@ -62,3 +62,19 @@ def test_old_poses_leave_after_the_horizon():
     with pytest.raises(PoseUnavailable):
         buf.at(0.5)
     assert buf.at(3.5).x_m == pytest.approx(3.5)
+
+
+def test_long_streams_keep_the_recent_window_exactly():
+    buf = PoseBuffer(horizon_s=0.5, max_len=64)
+    for i in range(5000):                     # many compactions of the preallocated columns
+        t = i * 0.02
+        assert buf.add(Pose2D(t, math.cos(t), math.sin(t), math.remainder(3.0 * t, 2 * math.pi)))
+    assert len(buf) <= 27
+    t = 4999 * 0.02 - 0.21
+    p = buf.at(t)
+    assert p.x_m == pytest.approx(math.cos(t), abs=1e-3) and p.y_m == pytest.approx(math.sin(t), abs=1e-3)
+    assert math.cos(p.yaw_rad - 3.0 * t) == pytest.approx(1.0, abs=1e-3)
+    big = PoseBuffer(horizon_s=math.inf, max_len=10_000)
+    for i in range(3000):
+        big.add(Pose2D(i * 0.02, i * 0.02, 0.0, 0.0))
+    assert len(big) == 3000 and big.at(0.5).x_m == pytest.approx(0.5)
