@@ -13,7 +13,7 @@ from .config import MappingConfig
 from .mapio import FREE, OCCUPIED, UNKNOWN
 from .raycast_update import (B_X0, B_X1, B_Y0, B_Y1, S_CHANGED, S_DH, S_KNOWN_DELTA, S_TOUCHED, S_TRI_CHANGED,
                              UpdateResult,
-                             empty_box, integrate_beams, steps_bound)
+                             beam_bounds, beam_cells, empty_box, integrate_beams)
 from .snapshot import GridGeometry
 
 _GROW_ALIGN = 32          # grow in multiples of this many cells (fewer, larger reallocations)
@@ -96,15 +96,11 @@ class LogOddsGrid:
         self._n_tri = 0
         if ox.shape[0] == 0:
             return UpdateResult(0.0, 0, 0, 0, 0, (0, 0, 0, 0), 0)
-        self.ensure_contains(min(ox.min(), ex.min()), min(oy.min(), ey.min()),
-                             max(ox.max(), ex.max()), max(oy.max(), ey.max()))
+        self.ensure_contains(*beam_bounds(ox, oy, ex, ey))
         g = self.geometry
-        inv = 1.0 / g.resolution_m
-        x0 = np.floor((ox - g.origin_x_m) * inv).astype(np.int64)
-        y0 = np.floor((oy - g.origin_y_m) * inv).astype(np.int64)
-        x1 = np.floor((ex - g.origin_x_m) * inv).astype(np.int64)
-        y1 = np.floor((ey - g.origin_y_m) * inv).astype(np.int64)
-        need = steps_bound(y0, x0, y1, x1)
+        n = ox.shape[0]
+        y0, x0, y1, x1 = (np.empty(n, dtype=np.int64) for _ in range(4))
+        need = beam_cells(ox, oy, ex, ey, g.origin_x_m, g.origin_y_m, 1.0 / g.resolution_m, y0, x0, y1, x1)
         if self._cells.shape[0] < need:
             self._alloc_buffers(max(need, 2 * self._cells.shape[0]))
         self._next_mark()

@@ -22,6 +22,7 @@ per-cell entropy bookkeeping, and 720 separate calls would cost more than the wh
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numba
@@ -148,7 +149,7 @@ def integrate_beams(lo, tri, stamp, mark, y0s, x0s, y1s, x1s, hit, params, stats
     ``mark`` (3*mark: missed, 3*mark+1: hit claimed, 3*mark+2: hit listed; anything below 3*mark is from an
     earlier scan, so marks must increase by 1 per scan). stats/box are float64 / int64 accumulators; ``cells``,
     ``tri_cells`` (int64) and ``tri_old`` (uint8) are buffers with room for every step of every beam
-    (``steps_bound``). Flat indices throughout: 2-D indexing with signed indices costs wrap-around checks in the
+    (the bound ``beam_cells`` returns). Flat indices throughout: 2-D indexing with signed indices costs wrap-around checks in the
     hottest loop."""
     w = lo.shape[1]
     n_miss, n_total = _collect(stamp.ravel(), tri.ravel(), w, mark, y0s, x0s, y1s, x1s, hit, cells,
@@ -156,9 +157,32 @@ def integrate_beams(lo, tri, stamp, mark, y0s, x0s, y1s, x1s, hit, params, stats
     _apply(lo.ravel(), tri.ravel(), w, cells, n_miss, n_total, params, stats, box, tri_cells, tri_old)
 
 
-def steps_bound(y0s, x0s, y1s, x1s) -> int:
-    """Upper bound on the cells a set of Bresenham lines visits."""
-    return int(np.maximum(np.abs(y1s - y0s), np.abs(x1s - x0s)).sum()) + 2 * int(y0s.shape[0])
+@numba.njit(cache=True, nogil=True)
+def beam_bounds(ox, oy, ex, ey):  # pragma: no cover - compiled
+    """(x_min, y_min, x_max, y_max) over all origins and end points, in one pass."""
+    x_lo = min(ox[0], ex[0])
+    x_hi = max(ox[0], ex[0])
+    y_lo = min(oy[0], ey[0])
+    y_hi = max(oy[0], ey[0])
+    for k in range(ox.shape[0]):
+        x_lo = min(x_lo, ox[k], ex[k])
+        x_hi = max(x_hi, ox[k], ex[k])
+        y_lo = min(y_lo, oy[k], ey[k])
+        y_hi = max(y_hi, oy[k], ey[k])
+    return x_lo, y_lo, x_hi, y_hi
+
+
+@numba.njit(cache=True, nogil=True)
+def beam_cells(ox, oy, ex, ey, origin_x, origin_y, inv_res, y0s, x0s, y1s, x1s):  # pragma: no cover - compiled
+    """Cell indices of origins and end points (floor); returns an upper bound on the cells the beams visit."""
+    steps = 0
+    for k in range(ox.shape[0]):
+        x0s[k] = int(math.floor((ox[k] - origin_x) * inv_res))
+        y0s[k] = int(math.floor((oy[k] - origin_y) * inv_res))
+        x1s[k] = int(math.floor((ex[k] - origin_x) * inv_res))
+        y1s[k] = int(math.floor((ey[k] - origin_y) * inv_res))
+        steps += max(abs(y1s[k] - y0s[k]), abs(x1s[k] - x0s[k])) + 2
+    return steps
 
 
 @dataclass(frozen=True)
