@@ -34,10 +34,11 @@ _QUEUE_BITS = 16          # 65,536 pending entries per queue; grown (and the cal
 
 
 @numba.njit(cache=True, nogil=True)
-def _dijkstra(dist, w, seeds, seed_units, q, mask, span):  # pragma: no cover - compiled
+def _dijkstra(dist, w, seeds, seed_units, q0, q1, mask, span):  # pragma: no cover - compiled
     """``dist``: flat int32 over a grid with a BLOCKED 1-cell border, row length ``w``, INF on passable cells on
-    entry. Queue entries pack (distance << 32 | cell) in one int64, so comparing entries compares distances.
-    The smallest and largest settled index go to ``span``. Returns the settled count, or -1 on queue overflow."""
+    entry. ``q0`` / ``q1`` are the orthogonal / diagonal queues; an entry packs (distance << 32 | cell) in one
+    int64, so comparing entries compares distances. The smallest and largest settled index go to ``span``.
+    Returns the settled count, or -1 on queue overflow."""
     h0 = 0
     t0 = 0
     h1 = 0
@@ -46,31 +47,28 @@ def _dijkstra(dist, w, seeds, seed_units, q, mask, span):  # pragma: no cover - 
         c = seeds[k]
         if seed_units[k] < dist[c]:
             dist[c] = seed_units[k]
-            q[0, t0 & mask] = (np.int64(seed_units[k]) << 32) | c
+            q0[t0 & mask] = (np.int64(seed_units[k]) << 32) | c
             t0 += 1
     n = 0
     lo = span[0]
     hi = span[1]
-    while h0 < t0 or h1 < t1:
+    while True:
         if t0 - h0 > mask - 4 or t1 - h1 > mask - 4:
             return -1
-        if h1 >= t1:
-            v = q[0, h0 & mask]
-            h0 += 1
-        elif h0 >= t0:
-            v = q[1, h1 & mask]
+        if h0 < t0:
+            a = q0[h0 & mask]
+            if h1 < t1 and q1[h1 & mask] < a:
+                a = q1[h1 & mask]
+                h1 += 1
+            else:
+                h0 += 1
+        elif h1 < t1:
+            a = q1[h1 & mask]
             h1 += 1
         else:
-            a = q[0, h0 & mask]
-            b = q[1, h1 & mask]
-            if a <= b:
-                v = a
-                h0 += 1
-            else:
-                v = b
-                h1 += 1
-        d = np.int32(v >> 32)
-        c = np.int64(v & 0xFFFFFFFF)
+            break
+        d = np.int32(a >> 32)
+        c = a & 0xFFFFFFFF
         if d > dist[c]:
             continue                      # stale: the cell was settled closer
         n += 1
@@ -84,38 +82,38 @@ def _dijkstra(dist, w, seeds, seed_units, q, mask, span):  # pragma: no cover - 
         e = np.int64(dn) << 32
         if dn < dl:
             dist[c - 1] = dn
-            q[0, t0 & mask] = e | (c - 1)
+            q0[t0 & mask] = e | (c - 1)
             t0 += 1
         if dn < dr:
             dist[c + 1] = dn
-            q[0, t0 & mask] = e | (c + 1)
+            q0[t0 & mask] = e | (c + 1)
             t0 += 1
         if dn < dd:
             dist[c - w] = dn
-            q[0, t0 & mask] = e | (c - w)
+            q0[t0 & mask] = e | (c - w)
             t0 += 1
         if dn < du:
             dist[c + w] = dn
-            q[0, t0 & mask] = e | (c + w)
+            q0[t0 & mask] = e | (c + w)
             t0 += 1
         dg = d + 17
         e = np.int64(dg) << 32
         # diagonals only between two passable orthogonal neighbours (no corner cutting)
         if dl >= 0 and dd >= 0 and dg < dist[c - w - 1]:
             dist[c - w - 1] = dg
-            q[1, t1 & mask] = e | (c - w - 1)
+            q1[t1 & mask] = e | (c - w - 1)
             t1 += 1
         if dr >= 0 and dd >= 0 and dg < dist[c - w + 1]:
             dist[c - w + 1] = dg
-            q[1, t1 & mask] = e | (c - w + 1)
+            q1[t1 & mask] = e | (c - w + 1)
             t1 += 1
         if dl >= 0 and du >= 0 and dg < dist[c + w - 1]:
             dist[c + w - 1] = dg
-            q[1, t1 & mask] = e | (c + w - 1)
+            q1[t1 & mask] = e | (c + w - 1)
             t1 += 1
         if dr >= 0 and du >= 0 and dg < dist[c + w + 1]:
             dist[c + w + 1] = dg
-            q[1, t1 & mask] = e | (c + w + 1)
+            q1[t1 & mask] = e | (c + w + 1)
             t1 += 1
     span[0] = lo
     span[1] = hi
@@ -178,7 +176,8 @@ class Reachability:
         self._fine_shape: tuple[int, int] | None = None
 
     def _alloc_queues(self) -> None:
-        self._queue = np.empty((2, 1 << self._bits), dtype=np.int64)
+        self._q0 = np.empty(1 << self._bits, dtype=np.int64)
+        self._q1 = np.empty(1 << self._bits, dtype=np.int64)
 
     def rebuild(self, passable: np.ndarray) -> None:
         h, w = passable.shape
@@ -213,7 +212,7 @@ class Reachability:
         seed_units = np.array([math.floor(d / unit_m) for _, _, d in ok], dtype=np.int32)
         while True:
             span = np.array([np.iinfo(np.int64).max, -1], dtype=np.int64)
-            n = _dijkstra(self._dist, wp, flat_seeds, seed_units, self._queue, (1 << self._bits) - 1, span)
+            n = _dijkstra(self._dist, wp, flat_seeds, seed_units, self._q0, self._q1, (1 << self._bits) - 1, span)
             if n >= 0:
                 break
             self.rebuild(passable)    # an overflow leaves labels outside the settled span: start clean
