@@ -208,3 +208,17 @@ def test_reports_reject_unknown_outcomes_and_done_is_sticky():
     assert e.step(snap, 5.0, 0.0) is done
     with pytest.raises(ValueError, match="outcome"):
         e.report(Goal(0.0, 1.0, 1.0, "frontier"), "gave_up")
+
+
+def test_adapter_prefers_a_cell_clear_of_the_cost_ramp():
+    snap = snapshot(walled_room(), (1.0, 2.0))
+    # 0.33 m right of the inner wall: outside the lethal band (0.31 m) but inside the ramp (to 0.42 m)
+    x = 3.1 + 0.33
+    iy, ix = snap.geometry.cell_of(x, 2.0)
+    assert 0 < snap.cost[iy, ix] < 254
+    goal = GoalAdapter().snap(snap, x, 2.0)
+    gy, gx = snap.geometry.cell_of(*goal)
+    assert snap.cost[gy, gx] == 0 and goal[0] > x and goal[0] - x <= 0.5
+    # with nothing clear in reach, the nearest ramp cell will do
+    tight = GoalAdapter(AdapterConfig(snap_radius_m=0.05)).snap(snap, x, 2.0)
+    assert tight is not None and snap.cost[snap.geometry.cell_of(*tight)] > 0

@@ -38,15 +38,15 @@ def behind_the_wall() -> np.ndarray:
     return tri
 
 
-def test_frontier_cells_are_reachable_cells_next_to_unknown():
+def test_frontier_cells_are_free_cells_next_to_unknown_even_inside_the_inflation():
     snap = snapshot(corridor(), (7.5, 1.5))
     mask = frontier_mask(snap, 0) > 0
     ys, xs = np.nonzero(mask)
-    assert ys.size > 0
-    assert np.all(np.isfinite(snap.reach_m[ys, xs])) and not snap.lethal[ys, xs].any()
+    assert ys.size > 0 and np.all(snap.tri[ys, xs] == FREE)
     near_unknown = cv2.dilate((snap.tri == UNKNOWN).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
     assert np.all(near_unknown[ys, xs])
     assert set(np.unique(xs)) == {10, 289}      # the first free column at each end
+    assert snap.lethal[ys, xs].any() and not snap.lethal[ys, xs].all()   # the corridor's full width counts
 
 
 def test_denoise_drops_a_one_cell_spur_and_an_unknown_speck():
@@ -69,11 +69,11 @@ def test_cropped_mask_equals_the_whole_grid_computation():
     tri[:, :40] = UNKNOWN
     snap = snapshot(tri, (4.0, 3.0))
     k3 = np.ones((3, 3), np.uint8)
-    reach = np.isfinite(snap.reach_m).astype(np.uint8) * 255
+    free = (snap.tri == FREE).astype(np.uint8) * 255
     unk = (snap.tri == UNKNOWN).astype(np.uint8) * 255
-    want = cv2.morphologyEx(reach, cv2.MORPH_OPEN, k3) & cv2.dilate(cv2.morphologyEx(unk, cv2.MORPH_OPEN, k3), k3)
+    want = cv2.morphologyEx(free, cv2.MORPH_OPEN, k3) & cv2.dilate(cv2.morphologyEx(unk, cv2.MORPH_OPEN, k3), k3)
     np.testing.assert_array_equal(frontier_mask(snap, 3), want)
-    np.testing.assert_array_equal(frontier_mask(snap, 0), reach & cv2.dilate(unk, k3))
+    np.testing.assert_array_equal(frontier_mask(snap, 0), free & cv2.dilate(unk, k3))
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -227,10 +227,56 @@ def test_passable_cost_is_free_and_outside_the_inflation():
         np.testing.assert_array_equal(snap.cost <= 252, (snap.tri == FREE) & ~snap.lethal)
 
 
-def test_groups_out_of_reach_are_dropped():
+def test_frontiers_out_of_reach_are_candidates_marked_unreachable():
     tri = behind_the_wall()
     tri[105:135, 100:106] = OCCUPIED                              # close the door: the pocket is cut off
     snap = snapshot(tri, (4.5, 1.0))
     result = rescue(snap)
-    assert result.cells.shape[0] > 0 and (result.cells[:, 1] < 100).all()
-    assert np.isfinite(snap.reach_m[result.cells[:, 0], result.cells[:, 1]]).all()
+    pocket = result.centres_xy_m[:, 0] > 5.0
+    assert pocket.any() and not result.reachable[pocket].any() and np.isinf(result.cost[pocket]).all()
+    assert np.isnan(result.goals_xy_m[pocket]).all() and (result.goal_cells[pocket] == -1).all()
+    best = result.order[0]
+    assert result.reachable[best] and result.goals_xy_m[best][0] < 1.5
+    goal = FrontierExplorer().step(snap, 0.0, 0.0)
+    assert isinstance(goal, Goal) and goal.x_m < 1.5
+
+
+def test_a_frontier_behind_an_opening_narrower_than_the_robot_is_reached_from_its_mouth():
+    tri = grid(100, 160, OCCUPIED)
+    tri[5:95, 5:100] = FREE                                       # the robot's room
+    tri[40:50, 100:150] = FREE                                    # a 0.5 m passage (the robot is 0.58 m wide)
+    tri[40:50, 130:150] = UNKNOWN                                 # ... not seen to its end
+    snap = snapshot(tri, (2.0, 2.0))
+    assert not np.isfinite(snap.reach_m[40:50, 100:130]).any()    # nothing in the passage is reachable
+    goal = FrontierExplorer().step(snap, 0.0, 0.0)
+    assert isinstance(goal, Goal)
+    iy, ix = snap.geometry.cell_of(goal.x_m, goal.y_m)
+    assert np.isfinite(snap.reach_m[iy, ix]) and not snap.lethal[iy, ix]
+    done = FrontierExplorer().step(snapshot(np.where(tri == UNKNOWN, FREE, tri).astype(np.uint8), (2.0, 2.0)),
+                                   0.0, 0.0)
+    assert isinstance(done, Done) and done.reason == "no_frontier"
+
+
+def test_viewpoints_see_their_frontier_through_no_wall():
+    from runtime.explore.frontier_cells import snap_to_reach
+    tri = grid(100, 120, OCCUPIED)
+    tri[5:95, 5:115] = FREE
+    tri[5:60, 60:62] = OCCUPIED                                   # a thin wall (the way round is at the top) ...
+    tri[20:40, 62:70] = UNKNOWN                                   # ... with unknown right behind it
+    snap = snapshot(tri, (1.0, 1.0))
+    cells = np.array([[30, 62]], np.int32)                        # an unknown-side cell hugging the wall
+    out, path = snap_to_reach(cells, snap.reach_m, snap.tri, snap.cost, 40)
+    assert out[0, 1] >= 70 and np.isfinite(path[0])              # on its own side, not 0.5 m away through the wall
+    assert snap.cost[out[0, 0], out[0, 1]] == 0                   # and clear of the cost ramp
+    out, path = snap_to_reach(cells, snap.reach_m, snap.tri, snap.cost, 5)
+    assert out[0, 0] == -1 and np.isinf(path[0])                  # nothing that sees it within 0.25 m
+
+
+def test_the_goal_is_kept_while_its_frontier_remains_when_the_frontier_changes_shape():
+    tri = corridor()
+    e = FrontierExplorer()
+    first = e.step(snapshot(tri, (7.2, 1.5)), 0.0, 0.0)
+    assert first.x_m < 2.0
+    longer = tri.copy()
+    longer[40:50, 10:16] = UNKNOWN                                # the left frontier changes shape: its centre moves
+    assert e.step(snapshot(longer, (7.2, 1.5)), 1.5, 0.5) is None and e.last.status == "keep"

@@ -41,7 +41,8 @@ def test_regions_smaller_than_the_robot_are_ignored():
     tri = corridor()
     tri[10:50, :10] = OCCUPIED
     tri[10:50, -10:] = OCCUPIED
-    tri[50:60, 150:160] = UNKNOWN                              # a 10-cell (0.5 m) gap in the side wall
+    tri[50:60, 150:158] = UNKNOWN                              # a gap in the side wall: 10 free cells (0.5 m)
+                                                               # of the corridor touch it
     done = NearestExplorer().step(snapshot(tri, (7.2, 1.5)), 0.0, 0.0)
     assert isinstance(done, Done) and done.reason == "no_frontier"
     small = NearestExplorer(ExploreConfig(nearest=NearestConfig(min_region_m=0.2)))

@@ -54,20 +54,21 @@ def test_also_against_meanshift_seeded_from_every_cell(name):
 
 
 @pytest.mark.parametrize("name", SCENES)
-def test_rescue_candidates_are_reachable_frontier_cells_outside_the_inflation(name):
+def test_rescue_candidates_are_reachable_cells_outside_the_inflation_next_to_their_frontier(name):
     snap = load(name)
     result = rescue(snap)
-    iy, ix = result.goal_cells[:, 0], result.goal_cells[:, 1]
-    assert result.goal_cells.shape[0] == result.centres_xy_m.shape[0] > 0
-    assert np.all(np.isfinite(snap.reach_m[iy, ix]))
-    assert not snap.lethal[iy, ix].any()
+    ok = result.reachable
+    assert ok.sum() > 0 and result.goal_cells.shape[0] == result.centres_xy_m.shape[0]
+    iy, ix = result.goal_cells[ok, 0], result.goal_cells[ok, 1]
+    assert np.all(np.isfinite(snap.reach_m[iy, ix])) and not snap.lethal[iy, ix].any()
     assert np.all(snap.tri[iy, ix] == 254)
-    frontier = {tuple(c) for c in result.cells}
-    assert all(tuple(c) in frontier for c in result.goal_cells)
-    np.testing.assert_allclose(result.path_m, snap.reach_m[iy, ix], rtol=1e-6)
+    gap = np.hypot(iy[:, None] - result.cells[None, :, 0], ix[:, None] - result.cells[None, :, 1]).min(axis=1)
+    assert gap.max() * 0.05 <= FrontierConfig().view_radius_m            # looks at its frontier from nearby
+    np.testing.assert_allclose(result.path_m[ok], snap.reach_m[iy, ix], rtol=1e-6)
     # greedy: the cost is the path minus the weighted frontier length, and order sorts it
     np.testing.assert_allclose(result.cost, result.path_m - FrontierConfig().gain_weight * result.size_m)
-    assert np.all(np.diff(result.cost[result.order]) >= 0)
+    assert np.all(np.diff(result.cost[result.order][ok[result.order]]) >= 0)
+    assert ok[result.order][:ok.sum()].all()                             # reachable ones first
     np.testing.assert_allclose(result.size_m.sum(), result.cells.shape[0] * 0.05)
 
 

@@ -66,15 +66,19 @@ class FrontierConfig:
     merge_m: float = 0.5               # converged modes closer than this to a stronger one merge (scikit-learn
                                        # merges within a bandwidth; see rescue.py for why we use half of it)
     gain_weight: float = 0.5           # metres of path one metre of frontier is worth in the greedy cost
+    view_radius_m: float = 2.0         # a frontier the robot cannot stand at is looked at from the nearest
+                                       # reachable cell that sees it within this (half the 4 m effective range)
     replan_period_s: float = 1.0       # re-check the goal this often (and at once after a report)
     hysteresis_m: float = 1.0          # a new goal must be cheaper than the current one by this much
-    goal_valid_m: float = 0.5          # the current goal stays valid while a candidate lies within this of it
+    goal_valid_m: float = 1.0          # the current goal stays valid while frontier cells remain within this of
+                                       # the cluster centre it was chosen for (one bandwidth)
     blacklist_radius_m: float = 0.5    # candidates this close to a failed goal are skipped
     visited_radius_m: float = 0.5      # ... and this close to a reached one (its pocket could not be seen)
     ends_on: tuple[str, ...] = ("coverage", "stuck", "budget")
 
     def __post_init__(self) -> None:
-        for name in ("bandwidth_m", "block_m", "merge_m", "blacklist_radius_m", "visited_radius_m", "goal_valid_m"):
+        for name in ("bandwidth_m", "block_m", "merge_m", "view_radius_m", "blacklist_radius_m", "visited_radius_m",
+                     "goal_valid_m"):
             positive(name, getattr(self, name))
         if self.denoise_cells < 0 or (self.denoise_cells > 1 and self.denoise_cells % 2 == 0):
             raise ValueError("denoise_cells must be 0, 1 or an odd kernel size")

@@ -5,11 +5,12 @@ real robot needs around it.
   within ``blacklist_radius_m``. A ``preempted`` goal is never a failure. A ``reached`` goal marks its
   surroundings visited (``visited_radius_m``): a frontier still there is a pocket the sensor cannot see from
   where the robot stood (e.g. inside the 0.3 m minimum range), and choosing it again would loop without moving.
-- Hysteresis: between reports the goal is re-checked every ``replan_period_s``; it is kept while some candidate
-  still lies within ``goal_valid_m`` of it (its frontier is not explored yet) and no other candidate is cheaper by
-  more than ``hysteresis_m``. A report (reached / failed / preempted) replans at once.
-- Termination: ``no_frontier`` (no frontier cell the robot can reach), ``all_blacklisted`` (candidates exist but
-  every one is excluded or rejected by the goal adapter), and the shared ``coverage`` / ``stuck`` / ``budget``.
+- Hysteresis: between reports the goal is re-checked every ``replan_period_s``; it is kept while frontier cells
+  remain within ``goal_valid_m`` of the cluster centre it was chosen for (its frontier is not explored yet) and
+  no candidate is cheaper by more than ``hysteresis_m``. A report (reached / failed / preempted) replans at once.
+- Termination: ``no_frontier`` (no frontier a reachable cell sees within ``view_radius_m``), ``all_blacklisted``
+  (reachable candidates exist but every one is excluded or rejected by the goal adapter), and the shared
+  ``coverage`` / ``stuck`` / ``budget``.
   A step with nothing reachable at all (the robot inside the inflation, or no map yet) waits instead of ending.
 """
 from __future__ import annotations
@@ -39,6 +40,7 @@ class FrontierExplorer:
         self._adapter = GoalAdapter(self.config.adapter)
         self._monitor = TerminationMonitor(self.config.termination, self._cfg.ends_on)
         self._current: Goal | None = None
+        self._target = np.zeros(2)               # the cluster centre the current goal looks at
         self._last_plan_s: float | None = None
         self._plan_now = True
         self._done: Done | None = None
@@ -86,14 +88,17 @@ class FrontierExplorer:
         self.last_result = result
         view = {"stamp_s": now_s, "frontier_cells": result.cells, "clusters_xy_m": result.centres_xy_m,
                 "candidates_xy_m": result.goals_xy_m, "costs": result.cost}
-        if result.empty:
+        reachable = result.reachable
+        if not reachable.any():
             if not result.any_reachable:
                 self.last = Considered(status="wait", extra={"why": "nothing reachable"}, **view)
                 return None
-            return self._finish(now_s, "no_frontier", "no reachable frontier", view)
+            return self._finish(now_s, "no_frontier", f"no reachable frontier ({result.cells.shape[0]} cells seen)",
+                                view)
         goals = result.goals_xy_m
         skipped = np.full(goals.shape[0], "", dtype=object)
-        skipped[self.blacklist.mask(goals)] = "blacklisted"
+        skipped[~reachable] = "unreachable"
+        skipped[(skipped == "") & self.blacklist.mask(goals)] = "blacklisted"
         skipped[(skipped == "") & self.visited.mask(goals)] = "visited"
         best, best_xy = self._first_usable(snapshot, result, skipped)
         if best < 0:
@@ -105,6 +110,7 @@ class FrontierExplorer:
         goal = Goal(stamp_s=now_s, x_m=best_xy[0], y_m=best_xy[1], source=NAME,
                     info_gain=float(result.size_m[best]))
         self._current = goal
+        self._target = result.centres_xy_m[best].copy()
         self.last = Considered(status="goal", skipped=tuple(skipped), chosen=best, **view)
         return goal
 
@@ -121,16 +127,26 @@ class FrontierExplorer:
         return -1, None
 
     def _keep(self, snapshot: MapSnapshot, result: RescueResult, skipped: np.ndarray, best: int) -> bool:
-        """Hysteresis: keep the current goal while it is still a usable frontier and nothing is clearly better."""
-        cur = self._current
+        """Hysteresis: keep the current goal while the frontier it was chosen for is still there (frontier cells
+        within ``goal_valid_m`` of that cluster's centre), the goal is still safe, and no candidate is cheaper by
+        more than ``hysteresis_m``. (Mean-Shift centres along a frontier shift between map updates, so the test
+        is on the frontier cells, not on the candidates.)"""
+        cur, target = self._current, self._target
         if not self._adapter.is_safe(snapshot, cur.x_m, cur.y_m):
             return False
-        d = np.hypot(result.goals_xy_m[:, 0] - cur.x_m, result.goals_xy_m[:, 1] - cur.y_m)
-        d[skipped != ""] = np.inf
+        geo = snapshot.geometry
+        cells_xy = np.empty((result.cells.shape[0], 2))
+        cells_xy[:, 0] = geo.origin_x_m + (result.cells[:, 1] + 0.5) * geo.resolution_m
+        cells_xy[:, 1] = geo.origin_y_m + (result.cells[:, 0] + 0.5) * geo.resolution_m
+        near = np.hypot(cells_xy[:, 0] - target[0], cells_xy[:, 1] - target[1]) <= self._cfg.goal_valid_m
+        if not near.any():
+            return False                     # its frontier has been explored
+        d = np.hypot(result.centres_xy_m[:, 0] - target[0], result.centres_xy_m[:, 1] - target[1])
         k = int(np.argmin(d))
-        if not d[k] <= self._cfg.goal_valid_m:
-            return False                     # its frontier has been explored (or excluded)
-        return not result.cost[best] < result.cost[k] - self._cfg.hysteresis_m
+        size_m = result.size_m[k] if d[k] <= self._cfg.bandwidth_m else near.sum() * geo.resolution_m
+        iy, ix = geo.cell_of(cur.x_m, cur.y_m)
+        current_cost = float(snapshot.reach_m[iy, ix]) - self._cfg.gain_weight * size_m
+        return not result.cost[best] < current_cost - self._cfg.hysteresis_m
 
     def _finish(self, now_s: float, reason: str, detail: str, view: dict | None = None,
                 skipped: np.ndarray | None = None) -> Done:

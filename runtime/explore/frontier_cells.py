@@ -1,16 +1,19 @@
-"""Frontier cells on the inflated grid and their grouping by connectivity (the paper's Algorithm 1).
+"""Frontier cells and their grouping by connectivity (the paper's Algorithm 1), and the link to the inflated grid.
 
-A frontier cell here is a cell the robot can stand on and reach (finite ``reach_m``: FREE, outside the inflation,
-connected to the robot) with an UNKNOWN cell among its 8 neighbours. Denoising is a morphological opening
-(OpenCV erosion then dilation) of the passable mask and of the unknown mask before the adjacency test: it drops
-free spurs a beam or two wide that poke into unknown space, and unknown specks left between diverging beams, both
-of which would otherwise make frontiers out of nothing.
+A frontier cell is a FREE cell with an UNKNOWN cell among its 8 neighbours. Denoising is a morphological opening
+(OpenCV erosion then dilation) of the free mask and of the unknown mask before the adjacency test: it drops free
+spurs a beam or two wide that poke into unknown space, and unknown specks left between diverging beams, both of
+which would otherwise make frontiers out of nothing. The masks are computed only inside the free cells' bounding
+box (padded so the morphology sees the same neighbourhoods as on the whole grid).
 
-The masks are built from the passable cells (``cost`` <= 252: FREE and outside the inflation, one uint8 compare)
-rather than from ``reach_m`` (a float32 grid four times the bytes), inside the passable cells' bounding box;
-reachability is then checked once per group. That is exact: a cell of the opened mask lies in a 3 x 3 block of
-passable cells, all connected to it, so the opening of the reachable cells is the opening of the passable ones
-restricted to the reachable component, and a frontier group lies in one component.
+Frontier cells may lie inside the inflation (the mouth of a passage narrower than the robot, a corner the scan
+missed): the robot cannot stand there, but it can look in from close by. The link to the inflated grid is
+``snap_to_reach``: the nearest cell within a radius that the robot can reach (finite ``reach_m``: FREE, outside
+the inflation, connected to it) and that sees the frontier cell (no occupied cell on the line between them),
+preferring cells clear of the cost ramp, searched ring by ring. (A goal on the lethal edge itself is one the
+controller, which checks the exact footprint, often cannot settle on: in closed loop such goals time out.) Requiring frontier cells to be outside the inflation themselves would hide every unknown
+pocket behind a narrow opening: on the bundled demo map that stopped exploration at 93 % of a fully observable
+map.
 
 Grouping is Algorithm 1: take an unvisited frontier cell, flood its 8-connected component from an open list into
 a closed list, repeat. ``cv2.connectedComponents(mask, connectivity=8)`` computes the same partition (the tests
@@ -25,50 +28,45 @@ import cv2
 import numba
 import numpy as np
 
-from ..mapping.snapshot import UNKNOWN, MapSnapshot
-
-MAX_PASSABLE_COST = 252      # MapSnapshot.cost: 0..252 ramp outside the inflation, 254 lethal, 255 unknown
+from ..mapping.snapshot import FREE, OCCUPIED, UNKNOWN, MapSnapshot
 
 
-def passable_mask(snapshot: MapSnapshot) -> np.ndarray:
-    """uint8 255 where the robot's centre may be (FREE, not lethal), inside the boundary if there is one."""
-    mask = cv2.compare(snapshot.cost, MAX_PASSABLE_COST, cv2.CMP_LE)
+def free_mask(snapshot: MapSnapshot) -> np.ndarray:
+    """uint8 255 at FREE cells, inside the boundary if there is one."""
+    mask = cv2.compare(snapshot.tri, FREE, cv2.CMP_EQ)
     if snapshot.boundary is not None:
         mask &= snapshot.boundary.view(np.uint8) * np.uint8(255)
     return mask
 
 
 def frontier_mask(snapshot: MapSnapshot, denoise_cells: int = 0) -> np.ndarray:
-    """uint8 255 at frontier cells: reachable, with an unknown 8-neighbour; denoised by an opening of
+    """uint8 255 at frontier cells (FREE, with an unknown 8-neighbour), denoised by an opening of
     ``denoise_cells`` (0 or 1 = raw, as Yamauchi's)."""
     out = np.zeros(snapshot.tri.shape, dtype=np.uint8)
     crop, y0, x0 = frontier_crop(snapshot, denoise_cells)
     out[y0:y0 + crop.shape[0], x0:x0 + crop.shape[1]] = crop
-    out[~np.isfinite(snapshot.reach_m)] = 0
     return out
 
 
 def frontier_crop(snapshot: MapSnapshot, denoise_cells: int = 0) -> tuple[np.ndarray, int, int]:
-    """The frontier mask of the passable cells (reachable or not), computed only over their bounding box
-    (padded so the morphology sees the same neighbourhoods as on the whole grid): (mask, row and column
-    offsets)."""
-    passable = passable_mask(snapshot)
-    bx, by, bw, bh = cv2.boundingRect(passable)
+    """``frontier_mask`` over the bounding box of the free cells: (mask, row offset, column offset)."""
+    free = free_mask(snapshot)
+    bx, by, bw, bh = cv2.boundingRect(free)
     if bw == 0:
         return np.zeros((0, 0), np.uint8), 0, 0
     pad = max(denoise_cells, 1) + 2
-    h, w = passable.shape
+    h, w = free.shape
     y0, y1, x0, x1 = max(by - pad, 0), min(by + bh + pad, h), max(bx - pad, 0), min(bx + bw + pad, w)
-    passable = passable[y0:y1, x0:x1]
+    free = free[y0:y1, x0:x1]
     unknown = cv2.compare(snapshot.tri[y0:y1, x0:x1], UNKNOWN, cv2.CMP_EQ)
     if denoise_cells > 1:
         k = np.ones((denoise_cells, denoise_cells), np.uint8)
-        passable = cv2.morphologyEx(passable, cv2.MORPH_OPEN, k)
+        free = cv2.morphologyEx(free, cv2.MORPH_OPEN, k)
         # opening, then "has an unknown 8-neighbour" = erosion, then one dilation by (kernel + 2)
         near_unknown = cv2.dilate(cv2.erode(unknown, k), np.ones((denoise_cells + 2,) * 2, np.uint8))
     else:
         near_unknown = cv2.dilate(unknown, np.ones((3, 3), np.uint8))
-    return cv2.bitwise_and(passable, near_unknown), y0, x0
+    return cv2.bitwise_and(free, near_unknown), y0, x0
 
 
 def anything_reachable(snapshot: MapSnapshot, radius_m: float = 0.5) -> bool:
@@ -81,10 +79,72 @@ def anything_reachable(snapshot: MapSnapshot, radius_m: float = 0.5) -> bool:
 
 
 @numba.njit(cache=True, nogil=True)
-def _flood_groups(mask, seeds_xy, min_cells, reach, y_off, x_off):  # pragma: no cover - compiled
-    """Algorithm 1 over the listed cells of ``mask`` (cleared as it goes): cells in flood order (iy, ix, in
-    ``mask``'s coordinates), group labels 0..G-1 and sizes, keeping groups of at least ``min_cells`` cells whose
-    first cell has a finite ``reach`` (``reach`` is the whole grid; the mask sits at (y_off, x_off) in it)."""
+def _line_clear(tri, y0, x0, y1, x1):  # pragma: no cover - compiled
+    """No OCCUPIED cell on the grid line between two cells (Bresenham, both ends included)."""
+    dy = abs(y1 - y0)
+    dx = abs(x1 - x0)
+    sy = 1 if y1 > y0 else -1
+    sx = 1 if x1 > x0 else -1
+    err = dx - dy
+    y = y0
+    x = x0
+    while True:
+        if tri[y, x] == OCCUPIED:
+            return False
+        if y == y1 and x == x1:
+            return True
+        e2 = 2 * err
+        if e2 > -dy:
+            err -= dy
+            x += sx
+        if e2 < dx:
+            err += dx
+            y += sy
+
+
+@numba.njit(cache=True, nogil=True)
+def snap_to_reach(cells, reach, tri, cost, radius_cells):  # pragma: no cover - compiled
+    """For each (iy, ix): the nearest cell within ``radius_cells`` (Euclidean, in cells) with a finite ``reach``
+    and a clear line of sight to it, preferring cells clear of the cost ramp (``cost`` 0: the robot can turn
+    there in any orientation) over cells inside it. Returns (cells (K, 2) int32, -1 where none; path distances,
+    inf where none). Searched ring by ring, so a cell next to the reachable space costs little."""
+    h, w = reach.shape
+    k = cells.shape[0]
+    out = np.full((k, 2), -1, dtype=np.int32)
+    path = np.full(k, np.inf)
+    for j in range(k):
+        cy = cells[j, 0]
+        cx = cells[j, 1]
+        best = np.array([radius_cells * radius_cells + 1, radius_cells * radius_cells + 1])   # clear, ramp
+        where = np.full((2, 2), -1, dtype=np.int64)
+        for r in range(radius_cells + 1):
+            if r * r > best[0]:
+                break                                  # no clear cell on this ring or beyond can be nearer
+            for y in range(cy - r, cy + r + 1):
+                if y < 0 or y >= h:
+                    continue
+                step = 1 if (y == cy - r or y == cy + r) else 2 * r
+                for x in range(cx - r, cx + r + 1, max(step, 1)):
+                    if x < 0 or x >= w or not np.isfinite(reach[y, x]):
+                        continue
+                    kind = 0 if cost[y, x] == 0 else 1
+                    d = (y - cy) ** 2 + (x - cx) ** 2
+                    if d < best[kind] and _line_clear(tri, cy, cx, y, x):
+                        best[kind] = d
+                        where[kind, 0] = y
+                        where[kind, 1] = x
+        kind = 0 if where[0, 0] >= 0 else 1
+        if where[kind, 0] >= 0:
+            out[j, 0] = where[kind, 0]
+            out[j, 1] = where[kind, 1]
+            path[j] = reach[where[kind, 0], where[kind, 1]]
+    return out, path
+
+
+@numba.njit(cache=True, nogil=True)
+def _flood_groups(mask, seeds_xy, min_cells):  # pragma: no cover - compiled
+    """Algorithm 1 over the listed cells of ``mask`` (cleared as it goes): cells in flood order (iy, ix), group
+    labels 0..G-1 and sizes, keeping only groups of at least ``min_cells`` cells."""
     h, w = mask.shape
     n = seeds_xy.shape[0]
     cells = np.empty((n, 2), dtype=np.int32)
@@ -116,8 +176,8 @@ def _flood_groups(mask, seeds_xy, min_cells, reach, y_off, x_off):  # pragma: no
                         cells[tail, 0] = yy
                         cells[tail, 1] = xx
                         tail += 1
-        if tail - start < min_cells or not np.isfinite(reach[y0 + y_off, x0 + x_off]):
-            tail = start                   # too small, or not connected to the robot: forget it
+        if tail - start < min_cells:
+            tail = start                   # too small: forget it
             continue
         labels[start:tail] = group
         sizes[group] = tail - start
@@ -125,25 +185,20 @@ def _flood_groups(mask, seeds_xy, min_cells, reach, y_off, x_off):  # pragma: no
     return cells[:tail], labels[:tail], sizes[:group]
 
 
-def group_cells(mask: np.ndarray, min_cells: int = 1, reach: np.ndarray | None = None, y_off: int = 0,
-                x_off: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def group_cells(mask: np.ndarray, min_cells: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(cells (N, 2) int32 (iy, ix), labels (N,) int32, sizes (G,) int32) of the 8-connected groups of ``mask``
-    with at least ``min_cells`` cells (and, given ``reach``, a finite reach); ``mask`` is left untouched."""
+    with at least ``min_cells`` cells (``mask`` is left untouched)."""
     found = cv2.findNonZero(mask) if mask.size else None
     if found is None:
         return np.zeros((0, 2), np.int32), np.zeros(0, np.int32), np.zeros(0, np.int32)
-    if reach is None:
-        reach = np.zeros((mask.shape[0] + y_off, mask.shape[1] + x_off), np.float32)
-    return _flood_groups(mask.copy(), found.reshape(-1, 2), int(min_cells), reach, int(y_off), int(x_off))
+    return _flood_groups(mask.copy(), found.reshape(-1, 2), int(min_cells))
 
 
 def frontier_groups(snapshot: MapSnapshot, denoise_cells: int, min_cells: int
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-    """Frontier cells (grid coordinates) grouped, groups smaller than ``min_cells`` or out of reach dropped; the
-    last item says whether anything is reachable at all (if not, the robot is boxed in or has no map yet)."""
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Frontier cells (grid coordinates) grouped, groups smaller than ``min_cells`` dropped."""
     crop, y0, x0 = frontier_crop(snapshot, denoise_cells)
-    cells, labels, sizes = group_cells(crop, min_cells, snapshot.reach_m, y0, x0)
+    cells, labels, sizes = group_cells(crop, min_cells)
     if cells.shape[0]:
         cells += np.array([y0, x0], dtype=np.int32)
-        return cells, labels, sizes, True
-    return cells, labels, sizes, anything_reachable(snapshot)
+    return cells, labels, sizes

@@ -2,8 +2,11 @@
 ``snap_radius_m`` (0.5 m), or is rejected, so no explorer loses to a centroid inside a wall or in unknown space.
 
 "Reachable and safe" is one lookup per cell: FREE, not lethal (outside the inflation) and a finite path distance
-in the snapshot's ``reach_m``. Among those cells the one nearest the requested point wins (cell centres; ties go
-to the shorter path). The adapted goal is that cell's centre.
+in the snapshot's ``reach_m``. Cells clear of the cost ramp (cost 0: farther than the circumscribed radius from
+any obstacle, so the robot can turn there) are preferred; among the preferred kind the one nearest the requested
+point wins (cell centres; ties go to the shorter path). The adapted goal is that cell's centre. A goal on the
+lethal edge is legal for the planner but one the controller, which checks the exact footprint, often cannot
+settle on.
 """
 from __future__ import annotations
 
@@ -33,10 +36,11 @@ class GoalAdapter:
         r_m = self.config.snap_radius_m
         r = int(math.ceil(r_m / geo.resolution_m)) + 1
         iy, ix = geo.cell_of(x_m, y_m)
-        if geo.contains(iy, ix) and safe_cells(snapshot, iy, iy + 1, ix, ix + 1)[0, 0]:
+        if (geo.contains(iy, ix) and snapshot.cost[iy, ix] == 0
+                and safe_cells(snapshot, iy, iy + 1, ix, ix + 1)[0, 0]):
             cx, cy = geo.xy_of(iy, ix)
             if (cx - x_m) ** 2 + (cy - y_m) ** 2 <= 0.5 * geo.resolution_m ** 2:
-                return cx, cy            # its own cell is safe and no other cell centre can be nearer
+                return cx, cy            # its own cell is clear and no other cell centre can be nearer
         y0, y1 = max(iy - r, 0), min(iy + r + 1, geo.height)
         x0, x1 = max(ix - r, 0), min(ix + r + 1, geo.width)
         if y0 >= y1 or x0 >= x1:
@@ -49,7 +53,8 @@ class GoalAdapter:
         cy = geo.origin_y_m + (ys + y0 + 0.5) * geo.resolution_m
         d2 = (cx - x_m) ** 2 + (cy - y_m) ** 2
         reach = snapshot.reach_m[ys + y0, xs + x0]
-        k = int(np.lexsort((reach, d2))[0])
+        kind = np.where(d2 <= r_m * r_m, snapshot.cost[ys + y0, xs + x0] > 0, 2)   # 0 clear, 1 ramp, 2 too far
+        k = int(np.lexsort((reach, d2, kind))[0])
         if d2[k] > r_m * r_m:
             return None
         return float(cx[k]), float(cy[k])

@@ -1,12 +1,13 @@
 """Yamauchi's frontier-based exploration (1997): go to the nearest accessible, unvisited frontier.
 
-- Frontier cells: reachable cells (FREE, outside the inflation, connected to the robot) with an unknown
-  8-neighbour, raw (no denoising); frontier regions: their 8-connected groups of at least the robot's size
-  (``min_region_m``, the Scout-Mini's 0.58 m width).
-- Nearest by path: a region's distance is the smallest ``reach_m`` over its cells (path distance from the map
-  stage, not a straight line); the nearest region wins.
+- Frontier cells: FREE cells with an unknown 8-neighbour, raw (no denoising); frontier regions: their
+  8-connected groups of at least the robot's size (``min_region_m``, the Scout-Mini's 0.58 m width).
+- Nearest accessible by path: a region's distance is the smallest path distance (``reach_m``, from the map stage,
+  not a straight line) to any of its cells, or, for cells inside the inflation, to the nearest reachable cell
+  within the goal adapter's radius; the nearest region wins, regions with no such cell are inaccessible.
 - Goal: the region's centroid through the shared goal adapter; if the adapter rejects it (a curved frontier's
-  centroid can lie far from any reachable cell), the region's cell nearest its centroid.
+  centroid can lie far from any reachable cell), the reachable cell nearest the region's cell nearest its
+  centroid, or failing that the region's nearest reachable cell.
 - Replanning happens on arrival or failure only (``replan_period_s`` = 0), as in the original, where the robot
   senses and detects frontiers again after reaching each one. A reached goal marks its surroundings visited
   ("unvisited frontier"), a failed one inaccessible; both exclude regions whose goal falls within their radius.
@@ -23,30 +24,37 @@ from ..messages import Done, Goal
 from .base import Considered, check_outcome
 from .blacklist import RadiusBlacklist
 from .config import ExploreConfig
-from .frontier_cells import frontier_groups
+from .frontier_cells import anything_reachable, frontier_groups, snap_to_reach
 from .goal_adapter import GoalAdapter
 from .termination import TerminationMonitor
 
 NAME = "nearest"
 
 
-def region_table(snapshot: MapSnapshot, cells: np.ndarray, labels: np.ndarray, n_regions: int
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per region: path distance (min reach), centroid (m), and the index of its cell nearest the centroid."""
+def region_table(snapshot: MapSnapshot, cells: np.ndarray, labels: np.ndarray, n_regions: int, snap_cells: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per region: path distance, centroid (m), the index of its cell nearest the centroid and of its cell
+    with the shortest path; per cell: the reachable cell it snaps to (-1 where none)."""
     geo = snapshot.geometry
+    if n_regions == 0:
+        none = np.zeros(0, np.int64)
+        return np.zeros(0), np.zeros((0, 2)), none, none, np.zeros((0, 2), np.int32)
     xy = np.empty((cells.shape[0], 2))
     xy[:, 0] = geo.origin_x_m + (cells[:, 1] + 0.5) * geo.resolution_m
     xy[:, 1] = geo.origin_y_m + (cells[:, 0] + 0.5) * geo.resolution_m
-    reach = snapshot.reach_m[cells[:, 0], cells[:, 1]].astype(np.float64)
+    snapped, path = snap_to_reach(cells, snapshot.reach_m, snapshot.tri, snapshot.cost, snap_cells)
     dist = np.full(n_regions, np.inf)
-    np.minimum.at(dist, labels, reach)
+    np.minimum.at(dist, labels, path)
     count = np.bincount(labels, minlength=n_regions)
     centroid = np.stack([np.bincount(labels, xy[:, 0], n_regions), np.bincount(labels, xy[:, 1], n_regions)], 1)
     centroid /= count[:, None]
     d2 = ((xy - centroid[labels]) ** 2).sum(axis=1)
-    order = np.lexsort((d2, labels))
-    first = np.searchsorted(labels[order], np.arange(n_regions))
-    return dist, centroid, order[first]
+    regions = np.arange(n_regions)
+    by_centroid = np.lexsort((d2, labels))
+    nearest_centroid = by_centroid[np.searchsorted(labels[by_centroid], regions)]
+    by_path = np.lexsort((path, labels))
+    shortest = by_path[np.searchsorted(labels[by_path], regions)]
+    return dist, centroid, nearest_centroid, shortest, snapped
 
 
 class NearestExplorer:
@@ -88,21 +96,25 @@ class NearestExplorer:
         self._last_plan_s = now_s
         res = snapshot.geometry.resolution_m
         min_cells = max(1, int(math.ceil(self._cfg.min_region_m / res - 1e-9)))
-        cells, labels, sizes, any_reachable = frontier_groups(snapshot, 0, min_cells)
-        if cells.shape[0] == 0:
-            if not any_reachable:
+        cells, labels, sizes = frontier_groups(snapshot, 0, min_cells)
+        snap_cells = int(math.floor(self.config.adapter.snap_radius_m / res + 1e-9))
+        dist, centroid, near_cell, shortest, snapped = region_table(snapshot, cells, labels, sizes.shape[0],
+                                                                    snap_cells)
+        if not np.isfinite(dist).any():
+            if not anything_reachable(snapshot):
                 self.last = Considered(now_s, "wait", extra={"why": "nothing reachable"})
                 return None
-            return self._finish(now_s, "no_frontier", "no reachable frontier region", {"stamp_s": now_s})
-        dist, centroid, near_cell = region_table(snapshot, cells, labels, sizes.shape[0])
+            return self._finish(now_s, "no_frontier", "no accessible frontier region", {"stamp_s": now_s})
         order = np.argsort(dist, kind="stable")
         goals = np.full((sizes.shape[0], 2), np.nan)
-        skipped = [""] * sizes.shape[0]
+        skipped = ["" if np.isfinite(d) else "inaccessible" for d in dist]
         chosen = -1
         for r in order:
+            if skipped[r]:
+                continue
             xy = self._adapter.snap(snapshot, *centroid[r])
             if xy is None:
-                c = cells[near_cell[r]]
+                c = snapped[near_cell[r]] if snapped[near_cell[r], 0] >= 0 else snapped[shortest[r]]
                 xy = snapshot.geometry.xy_of(int(c[0]), int(c[1]))
             goals[r] = xy
             if self.blacklist.contains(*xy):

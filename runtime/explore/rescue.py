@@ -12,10 +12,13 @@ plain Mean-Shift keeps by up to a bandwidth. Merging at half a bandwidth costs a
 check, on three committed scenes, that every centre plain scikit-learn Mean-Shift finds on all cells has one of
 ours within half a bandwidth.
 
-Each centre becomes a candidate goal at the frontier cell nearest to it (the representative cell of the nearest
-block), so a candidate is on a reachable cell outside the inflation by construction. Its cost is the path
-distance there (``reach_m``, from the map stage: one lookup) minus ``gain_weight`` times the frontier length of
-its cluster (the cells whose nearest centre it is). The caller picks the cheapest candidate it may use.
+Each centre becomes a candidate goal: the frontier cell nearest to it (the representative cell of the nearest
+block) moved to the nearest reachable cell outside the inflation that sees it, within ``view_radius_m``
+(``frontier_cells.snap_to_reach``; 2 m: half the effective range, so the unknown beyond is in range from there).
+A candidate is reachable and safe by construction (the shared goal adapter then keeps it as it is); a cluster
+with no such cell is kept, marked unreachable (infinite cost). The cost is the path distance there (``reach_m``, from
+the map stage: one lookup) minus ``gain_weight`` times the frontier length of its cluster (the cells whose
+nearest centre it is). The caller picks the cheapest candidate it may use.
 """
 from __future__ import annotations
 
@@ -28,7 +31,7 @@ import numpy as np
 
 from ..mapping.snapshot import MapSnapshot
 from .config import FrontierConfig
-from .frontier_cells import _flood_groups, anything_reachable, frontier_crop
+from .frontier_cells import _flood_groups, anything_reachable, frontier_crop, snap_to_reach
 from .meanshift import mean_shift_core, nearest_centre
 
 
@@ -40,13 +43,17 @@ class RescueResult:
     points_xy_m: np.ndarray    # (P, 2) downsampled points fed to Mean-Shift
     weights: np.ndarray        # (P,) cells per point
     centres_xy_m: np.ndarray   # (K, 2) Mean-Shift centres, strongest first
-    goal_cells: np.ndarray     # (K, 2) int (iy, ix) candidate goal per centre
-    goals_xy_m: np.ndarray     # (K, 2) their cell centres
-    path_m: np.ndarray         # (K,) path distance to each candidate
+    goal_cells: np.ndarray     # (K, 2) int (iy, ix) candidate goal per centre (-1 where none is reachable)
+    goals_xy_m: np.ndarray     # (K, 2) their cell centres (NaN where none)
+    path_m: np.ndarray         # (K,) path distance to each candidate (inf where none)
     size_m: np.ndarray         # (K,) frontier length of each cluster
     cost: np.ndarray           # (K,) path_m - gain_weight * size_m
     order: np.ndarray          # (K,) candidate indices, cheapest first
     any_reachable: bool = True  # False: nothing is reachable (robot boxed in, or no map yet)
+
+    @property
+    def reachable(self) -> np.ndarray:
+        return np.isfinite(self.path_m)
 
     @property
     def empty(self) -> bool:
@@ -131,11 +138,11 @@ def _cell_bin_seeds(cells, res, ox, oy, bin_size):  # pragma: no cover - compile
 
 
 @numba.njit(cache=True, nogil=True)
-def _clusters(crop, found, y0, x0, min_cells, block, res, ox, oy, bandwidth, max_iter, merge, reach,
-              gain_weight):  # pragma: no cover - compiled
+def _clusters(crop, found, y0, x0, min_cells, block, res, ox, oy, bandwidth, max_iter, merge, reach, tri, cost,
+              gain_weight, view_cells):  # pragma: no cover - compiled
     """Everything after the mask, in one compiled call: groups, per-group downsampling, bin seeds, Mean-Shift,
-    cluster sizes, candidate cells, path distances and costs."""
-    cells, labels, sizes = _flood_groups(crop, found, min_cells, reach, y0, x0)
+    cluster sizes, candidate cells (snapped onto the reachable grid), path distances and costs."""
+    cells, labels, sizes = _flood_groups(crop, found, min_cells)
     for i in range(cells.shape[0]):
         cells[i, 0] += y0
         cells[i, 1] += x0
@@ -151,21 +158,23 @@ def _clusters(crop, found, y0, x0, min_cells, block, res, ox, oy, bandwidth, max
     for p, c in enumerate(nearest_centre(pts, centres)):       # cluster of each point
         size_m[c] += wts[p] * res
     closest = nearest_centre(centres, pts)                      # the point nearest each centre
-    goal_cells = np.empty((k, 2), dtype=np.int32)
-    goals = np.empty((k, 2))
-    path = np.empty(k)
+    near = np.empty((k, 2), dtype=np.int32)
+    for j in range(k):                                          # ... and its cell nearest the block's mean
+        near[j, 0] = cells[rep[closest[j]], 0]
+        near[j, 1] = cells[rep[closest[j]], 1]
+    goal_cells, path = snap_to_reach(near, reach, tri, cost, view_cells)
+    goals = np.full((k, 2), np.nan)
     for j in range(k):
-        c = rep[closest[j]]
-        goal_cells[j, 0] = cells[c, 0]
-        goal_cells[j, 1] = cells[c, 1]
-        goals[j, 0] = ox + (cells[c, 1] + 0.5) * res
-        goals[j, 1] = oy + (cells[c, 0] + 0.5) * res
-        path[j] = reach[cells[c, 0], cells[c, 1]]
+        if goal_cells[j, 0] >= 0:
+            goals[j, 0] = ox + (goal_cells[j, 1] + 0.5) * res
+            goals[j, 1] = oy + (goal_cells[j, 0] + 0.5) * res
     return cells, labels, sizes, pts, wts, centres, goal_cells, goals, path, size_m, path - gain_weight * size_m
 
 
 def rescue(snapshot: MapSnapshot, config: FrontierConfig | None = None) -> RescueResult:
-    """Candidates for the next goal, cheapest first (blacklists and hysteresis are the explorer's business)."""
+    """Candidates for the next goal, cheapest first; unreachable ones (no reachable cell that sees their
+    frontier within ``view_radius_m``) last with an infinite cost. Blacklists and hysteresis are the explorer's
+    business."""
     cfg = config or FrontierConfig()
     geo = snapshot.geometry
     res = geo.resolution_m
@@ -178,11 +187,11 @@ def rescue(snapshot: MapSnapshot, config: FrontierConfig | None = None) -> Rescu
     block = max(1, int(round(cfg.block_m / res)))
     (cells, labels, sizes, pts, wts, centres, goal_cells, goals, path, size_m, cost) = _clusters(
         crop, found.reshape(-1, 2), y0, x0, min_cells, block, res, geo.origin_x_m, geo.origin_y_m,
-        float(cfg.bandwidth_m), int(cfg.max_iter), float(cfg.merge_m), snapshot.reach_m, float(cfg.gain_weight))
-    if cells.shape[0] == 0:
-        return _empty(cells, labels, 0, anything_reachable(snapshot))
+        float(cfg.bandwidth_m), int(cfg.max_iter), float(cfg.merge_m), snapshot.reach_m, snapshot.tri,
+        snapshot.cost, float(cfg.gain_weight), int(math.floor(cfg.view_radius_m / res + 1e-9)))
+    any_reachable = bool(np.isfinite(path).any()) or anything_reachable(snapshot)
     return RescueResult(cells, labels, int(sizes.shape[0]), pts, wts, centres, goal_cells, goals, path, size_m,
-                        cost, np.argsort(cost, kind="stable"))
+                        cost, np.argsort(cost, kind="stable"), any_reachable)
 
 
 def _empty(cells: np.ndarray, labels: np.ndarray, n_groups: int, any_reachable: bool) -> RescueResult:
