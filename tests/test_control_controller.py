@@ -130,34 +130,21 @@ def test_rotation_in_place_only_where_the_circumscribed_circle_is_clear():
 
 
 def test_boxed_in_gives_zero_command_and_the_tally():
-    # 1 cm cells: walls 4 mm (x) and 1 cm (y) beyond the nominally padded rectangle (0.326 x 0.310 half-extents).
-    # From rest the slowest straight sample moves 7.5 mm in the horizon and the slowest turn 0.0225 rad: nothing
-    # is legal, yet the start itself is clear at the nominal padding (so the padding ladder does not apply).
-    res = 0.01
-    tri = np.full((300, 300), FREE, np.uint8)
+    tri = np.full((60, 60), FREE, np.uint8)
     x, y = 1.5, 1.5
-    tri[:, :117] = tri[:, 183:] = OCCUPIED           # inner edges at x = 1.17 and 1.83
-    tri[:118, :] = tri[182:, :] = OCCUPIED           # inner edges at y = 1.18 and 1.82
-    s = snapshot_from_tri(tri, GridGeometry(res, 0.0, 0.0, *tri.shape), (x, y), 0.0)
+    # walls 2 cm beyond the padded rectangle on every side: nothing can move, nothing can turn
+    x0, x1 = int((x - 0.36) / RES), int((x + 0.36) / RES)
+    y0, y1 = int((y - 0.345) / RES), int((y + 0.345) / RES)
+    tri[y0, x0:x1 + 1] = tri[y1, x0:x1 + 1] = OCCUPIED
+    tri[y0:y1 + 1, x0] = tri[y0:y1 + 1, x1] = OCCUPIED
     ctl = DwaController()
-    cmd, dbg = ctl.step(s, Pose2D(0.0, x, y, 0.0), (0.0, 0.0), path_of((x, y), (2.8, 1.5)), 4.0)
-    assert dbg.padding_m == ctl.config.footprint_padding_m
+    cmd, dbg = ctl.step(snap(tri), Pose2D(0.0, x, y, 0.0), (0.0, 0.0), path_of((x, y), (2.8, 1.5)), 4.0)
     assert (cmd.v_mps, cmd.omega_radps, cmd.stamp_s) == (0.0, 0.0, 4.0)
     assert dbg.status == "no_legal_trajectory" and isinstance(dbg.failure, NoLegalTrajectory)
     assert sum(dbg.failure.tally.values()) == dbg.failure.candidates == dbg.n_candidates > 0
     assert dbg.failure.tally.get("collision", 0) > 0 and set(dbg.failure.tally) <= {"collision", "rotation_blocked"}
     assert "no legal trajectory" in str(dbg.failure) and dbg.n_legal == 0
     assert all(dbg.why(i) for i in range(dbg.n_candidates))
-
-
-def test_start_overlapping_an_obstacle_beyond_the_escape_depth_vetoes_everything():
-    tri = np.full((60, 60), FREE, np.uint8)
-    x, y = 1.5, 1.5
-    tri[int(y / RES), int((x + 0.2) / RES)] = OCCUPIED        # a cell well inside the rectangle
-    ctl = DwaController()
-    cmd, dbg = ctl.step(snap(tri), Pose2D(0.0, x, y, 0.0), (0.0, 0.0), path_of((x, y), (2.8, 1.5)), 1.0)
-    assert dbg.status == "no_legal_trajectory" and (cmd.v_mps, cmd.omega_radps) == (0.0, 0.0)
-    assert dbg.padding_m is None and dbg.failure.tally == {"start_in_collision": dbg.n_candidates}
 
 
 def test_driving_fast_at_a_wall_has_no_legal_trajectory():
@@ -193,7 +180,7 @@ def test_straight_path_in_open_space_goes_straight_and_speeds_up():
     assert abs(cmd.omega_radps) < 0.05
     assert dbg.chosen == int(np.argmin(dbg.total_cost))
     assert set(dbg.critic_costs) == {"obstacle_clearance", "path_alignment", "goal_distance",
-                                     "forward_preference", "oscillation", "inflation", "padding_escape"}
+                                     "forward_preference", "oscillation"}
     assert dbg.chosen_xy_m[-1, 0] > pose.x_m + 0.5
 
 
