@@ -303,7 +303,10 @@ class RealtimeSim:
         t0 = time.monotonic()
         line = _Lines(self.proc.stdout).wait_for("ready ", self.options.ready_timeout_s)
         if line is None:
-            status = self.proc.poll()
+            try:            # stdout closed: the child is exiting; give the kernel a moment to report its status
+                status = self.proc.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                status = None
             when = (f"exited with status {status} before it was ready" if status is not None
                     else f"not ready within {self.options.ready_timeout_s:.0f} s")
             raise DevicesError(f"devices process {when}: {self._last_words()}")
