@@ -38,15 +38,20 @@ def behind_the_wall() -> np.ndarray:
     return tri
 
 
-def test_frontier_cells_are_free_cells_next_to_unknown_even_inside_the_inflation():
+def test_frontier_cells_are_cells_on_the_inflated_grid_next_to_unknown():
     snap = snapshot(corridor(), (7.5, 1.5))
     mask = frontier_mask(snap, 0) > 0
     ys, xs = np.nonzero(mask)
-    assert ys.size > 0 and np.all(snap.tri[ys, xs] == FREE)
+    assert ys.size > 0 and np.all(snap.tri[ys, xs] == FREE) and not snap.lethal[ys, xs].any()
     near_unknown = cv2.dilate((snap.tri == UNKNOWN).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
     assert np.all(near_unknown[ys, xs])
     assert set(np.unique(xs)) == {10, 289}      # the first free column at each end
-    assert snap.lethal[ys, xs].any() and not snap.lethal[ys, xs].all()   # the corridor's full width counts
+    # the fallback base takes every free cell, inside the inflation too, but not those hugging a wall
+    wide = frontier_mask(snap, 0, base="free", wall_gap_cells=2) > 0
+    ys, xs = np.nonzero(wide)
+    assert mask[wide].sum() == mask.sum() and snap.lethal[ys, xs].any()
+    assert not wide[10:12, :].any() and not wide[48:50, :].any()   # within 2 cells of the corridor walls
+    assert wide[12:48, 10].all()
 
 
 def test_denoise_drops_a_one_cell_spur_and_an_unknown_speck():
@@ -69,11 +74,14 @@ def test_cropped_mask_equals_the_whole_grid_computation():
     tri[:, :40] = UNKNOWN
     snap = snapshot(tri, (4.0, 3.0))
     k3 = np.ones((3, 3), np.uint8)
-    free = (snap.tri == FREE).astype(np.uint8) * 255
     unk = (snap.tri == UNKNOWN).astype(np.uint8) * 255
-    want = cv2.morphologyEx(free, cv2.MORPH_OPEN, k3) & cv2.dilate(cv2.morphologyEx(unk, cv2.MORPH_OPEN, k3), k3)
-    np.testing.assert_array_equal(frontier_mask(snap, 3), want)
-    np.testing.assert_array_equal(frontier_mask(snap, 0), free & cv2.dilate(unk, k3))
+    for base, cells in (("passable", (snap.tri == FREE) & ~snap.lethal), ("free", snap.tri == FREE)):
+        ok = cells.astype(np.uint8) * 255
+        want = cv2.morphologyEx(ok, cv2.MORPH_OPEN, k3) & cv2.dilate(cv2.morphologyEx(unk, cv2.MORPH_OPEN, k3), k3)
+        np.testing.assert_array_equal(frontier_mask(snap, 3, base), want)
+        np.testing.assert_array_equal(frontier_mask(snap, 0, base), ok & cv2.dilate(unk, k3))
+    walls = cv2.dilate((snap.tri == OCCUPIED).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    np.testing.assert_array_equal(frontier_mask(snap, 3, "free", 2), np.where(walls, 0, frontier_mask(snap, 3, "free")))
 
 
 @pytest.mark.parametrize("seed", range(4))

@@ -58,6 +58,10 @@ class FrontierConfig:
     """Ours: the paper's frontier rescue (``rescue.py``) and the explorer around it (``frontier.py``)."""
     denoise_cells: int = 3             # opening kernel (cells) for the free and unknown masks: removes beams-wide
                                        # free spurs and unknown specks between beams (3 = 15 cm); 0 = off
+    narrow_fallback: bool = True       # with no reachable frontier on the inflated grid, look for frontiers on
+                                       # every free cell (behind openings narrower than the robot)
+    wall_gap_cells: int = 2            # (fallback) free cells this near (cells) an occupied one are no frontier:
+                                       # a gap in a wall's hits is not a way out (2 = 10 cm)
     min_group_m: float = 0.25          # frontier edges (connected groups) shorter than this are noise
     bandwidth_m: float = 1.0           # Mean-Shift flat-kernel radius: a quarter of the 4 m effective range, so a
                                        # robot standing at a centre sees its whole cluster
@@ -82,8 +86,8 @@ class FrontierConfig:
             positive(name, getattr(self, name))
         if self.denoise_cells < 0 or (self.denoise_cells > 1 and self.denoise_cells % 2 == 0):
             raise ValueError("denoise_cells must be 0, 1 or an odd kernel size")
-        if self.max_iter < 1:
-            raise ValueError("max_iter must be >= 1")
+        if self.max_iter < 1 or self.wall_gap_cells < 0:
+            raise ValueError("max_iter must be >= 1 and wall_gap_cells >= 0")
         if self.block_m > self.bandwidth_m or self.merge_m > self.bandwidth_m:
             raise ValueError("block_m and merge_m must not exceed bandwidth_m")
         _check_ends_on(self.ends_on)
@@ -120,6 +124,8 @@ class NearestConfig:
     blacklist_radius_m: float = 0.5        # a region whose goal failed is "inaccessible" within this radius
     visited_radius_m: float = 0.5          # a reached goal makes its surroundings "visited"
     replan_period_s: float = 0.0           # 0: replan only on arrival or failure, as the original
+    narrow_fallback: bool = True           # as ours: with nothing accessible, frontiers on every free cell
+    wall_gap_cells: int = 2                # (fallback) free cells this near an occupied one are no frontier
     ends_on: tuple[str, ...] = ("stuck", "budget")
 
     def __post_init__(self) -> None:

@@ -85,13 +85,16 @@ class FrontierExplorer:
         self._plan_now = False
         self._last_plan_s = now_s
         result = rescue(snapshot, self._cfg)
+        if not result.reachable.any() and self._cfg.narrow_fallback:
+            result = rescue(snapshot, self._cfg, base="free")     # pockets behind openings narrower than the robot
         self.last_result = result
         view = {"stamp_s": now_s, "frontier_cells": result.cells, "clusters_xy_m": result.centres_xy_m,
-                "candidates_xy_m": result.goals_xy_m, "costs": result.cost}
+                "candidates_xy_m": result.goals_xy_m, "costs": result.cost, "extra": {"base": result.base}}
         reachable = result.reachable
         if not reachable.any():
             if not result.any_reachable:
-                self.last = Considered(status="wait", extra={"why": "nothing reachable"}, **view)
+                view["extra"]["why"] = "nothing reachable"
+                self.last = Considered(status="wait", **view)
                 return None
             return self._finish(now_s, "no_frontier", f"no reachable frontier ({result.cells.shape[0]} cells seen)",
                                 view)

@@ -1,19 +1,23 @@
-"""Frontier cells and their grouping by connectivity (the paper's Algorithm 1), and the link to the inflated grid.
+"""Frontier cells on the inflated grid, their grouping by connectivity (the paper's Algorithm 1), and the view
+points from which frontiers the robot cannot stand at are looked at.
 
-A frontier cell is a FREE cell with an UNKNOWN cell among its 8 neighbours. Denoising is a morphological opening
-(OpenCV erosion then dilation) of the free mask and of the unknown mask before the adjacency test: it drops free
-spurs a beam or two wide that poke into unknown space, and unknown specks left between diverging beams, both of
-which would otherwise make frontiers out of nothing. The masks are computed only inside the free cells' bounding
-box (padded so the morphology sees the same neighbourhoods as on the whole grid).
+A frontier cell is a cell the robot's centre may occupy (FREE and outside the inflation: ``cost`` <= 252, one
+uint8 compare instead of the float32 ``reach_m``) with an UNKNOWN cell among its 8 neighbours: the paper's
+"frontier cells on the inflated grid". Denoising is a morphological opening (OpenCV erosion then dilation) of
+the base mask and of the unknown mask before the adjacency test: it drops free spurs a beam or two wide that poke
+into unknown space, and unknown specks left between diverging beams, both of which would otherwise make
+frontiers out of nothing. The masks are computed only inside the base cells' bounding box (padded so the
+morphology sees the same neighbourhoods as on the whole grid).
 
-Frontier cells may lie inside the inflation (the mouth of a passage narrower than the robot, a corner the scan
-missed): the robot cannot stand there, but it can look in from close by. The link to the inflated grid is
-``snap_to_reach``: the nearest cell within a radius that the robot can reach (finite ``reach_m``: FREE, outside
-the inflation, connected to it) and that sees the frontier cell (no occupied cell on the line between them),
-preferring cells clear of the cost ramp, searched ring by ring. (A goal on the lethal edge itself is one the
-controller, which checks the exact footprint, often cannot settle on: in closed loop such goals time out.) Requiring frontier cells to be outside the inflation themselves would hide every unknown
-pocket behind a narrow opening: on the bundled demo map that stopped exploration at 93 % of a fully observable
-map.
+That definition hides every unknown pocket behind an opening narrower than the robot's inflation (on the bundled
+demo map exploration stopped at 93 % of a fully observable map). So explorers fall back, when it yields nothing
+reachable, to the ``"free"`` base: every FREE cell with an unknown neighbour, except those within
+``wall_gap_cells`` of an occupied cell (a gap in a wall's hits is not a way out). Such cells are linked to the
+inflated grid by ``snap_to_reach``: the nearest reachable cell (finite ``reach_m``) within a radius that sees the
+frontier cell (no occupied cell on the line between them), preferring cells clear of the cost ramp. (A goal on
+the lethal edge is one the controller, which checks the exact footprint, often cannot settle on: in closed loop
+such goals time out.) The fallback is not the first choice because along real, noisy walls it also finds many
+small frontiers the robot gains nothing from, and it doubles the rescue's cost.
 
 Grouping is Algorithm 1: take an unvisited frontier cell, flood its 8-connected component from an open list into
 a closed list, repeat. ``cv2.connectedComponents(mask, connectivity=8)`` computes the same partition (the tests
@@ -22,6 +26,7 @@ only the few thousand frontier cells, not the whole 800 x 800 label image (~5 us
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import cv2
@@ -31,42 +36,66 @@ import numpy as np
 from ..mapping.snapshot import FREE, OCCUPIED, UNKNOWN, MapSnapshot
 
 
-def free_mask(snapshot: MapSnapshot) -> np.ndarray:
-    """uint8 255 at FREE cells, inside the boundary if there is one."""
-    mask = cv2.compare(snapshot.tri, FREE, cv2.CMP_EQ)
+MAX_PASSABLE_COST = 252      # MapSnapshot.cost: 0..252 ramp outside the inflation, 254 lethal, 255 unknown
+
+
+@functools.lru_cache(maxsize=16)
+def _square(size: int) -> np.ndarray:
+    """A read-only square structuring element (made once per size)."""
+    k = np.ones((size, size), np.uint8)
+    k.setflags(write=False)
+    return k
+
+
+def base_mask(snapshot: MapSnapshot, base: str) -> np.ndarray:
+    """uint8 255 where frontier cells may be: ``"passable"`` (FREE and outside the inflation: ``cost`` <= 252,
+    one uint8 compare) or ``"free"`` (every FREE cell); inside the boundary if there is one."""
+    if base == "passable":
+        mask = cv2.compare(snapshot.cost, MAX_PASSABLE_COST, cv2.CMP_LE)
+    elif base == "free":
+        mask = cv2.compare(snapshot.tri, FREE, cv2.CMP_EQ)
+    else:
+        raise ValueError(f"base must be 'passable' or 'free', not {base!r}")
     if snapshot.boundary is not None:
         mask &= snapshot.boundary.view(np.uint8) * np.uint8(255)
     return mask
 
 
-def frontier_mask(snapshot: MapSnapshot, denoise_cells: int = 0) -> np.ndarray:
-    """uint8 255 at frontier cells (FREE, with an unknown 8-neighbour), denoised by an opening of
-    ``denoise_cells`` (0 or 1 = raw, as Yamauchi's)."""
+def frontier_mask(snapshot: MapSnapshot, denoise_cells: int = 0, base: str = "passable", wall_gap_cells: int = 0
+                  ) -> np.ndarray:
+    """uint8 255 at frontier cells (``base`` cells with an unknown 8-neighbour, farther than ``wall_gap_cells``
+    from any occupied cell), denoised by an opening of ``denoise_cells`` (0 or 1 = raw, as Yamauchi's)."""
     out = np.zeros(snapshot.tri.shape, dtype=np.uint8)
-    crop, y0, x0 = frontier_crop(snapshot, denoise_cells)
+    crop, y0, x0 = frontier_crop(snapshot, denoise_cells, base, wall_gap_cells)
     out[y0:y0 + crop.shape[0], x0:x0 + crop.shape[1]] = crop
     return out
 
 
-def frontier_crop(snapshot: MapSnapshot, denoise_cells: int = 0) -> tuple[np.ndarray, int, int]:
-    """``frontier_mask`` over the bounding box of the free cells: (mask, row offset, column offset)."""
-    free = free_mask(snapshot)
+def frontier_crop(snapshot: MapSnapshot, denoise_cells: int = 0, base: str = "passable", wall_gap_cells: int = 0
+                  ) -> tuple[np.ndarray, int, int]:
+    """``frontier_mask`` over the bounding box of the base cells: (mask, row offset, column offset)."""
+    free = base_mask(snapshot, base)
     bx, by, bw, bh = cv2.boundingRect(free)
     if bw == 0:
         return np.zeros((0, 0), np.uint8), 0, 0
-    pad = max(denoise_cells, 1) + 2
+    pad = max(denoise_cells, 1) + 2 + wall_gap_cells
     h, w = free.shape
     y0, y1, x0, x1 = max(by - pad, 0), min(by + bh + pad, h), max(bx - pad, 0), min(bx + bw + pad, w)
     free = free[y0:y1, x0:x1]
     unknown = cv2.compare(snapshot.tri[y0:y1, x0:x1], UNKNOWN, cv2.CMP_EQ)
     if denoise_cells > 1:
-        k = np.ones((denoise_cells, denoise_cells), np.uint8)
+        k = _square(denoise_cells)
         free = cv2.morphologyEx(free, cv2.MORPH_OPEN, k)
         # opening, then "has an unknown 8-neighbour" = erosion, then one dilation by (kernel + 2)
-        near_unknown = cv2.dilate(cv2.erode(unknown, k), np.ones((denoise_cells + 2,) * 2, np.uint8))
+        near_unknown = cv2.dilate(cv2.erode(unknown, k), _square(denoise_cells + 2))
     else:
-        near_unknown = cv2.dilate(unknown, np.ones((3, 3), np.uint8))
-    return cv2.bitwise_and(free, near_unknown), y0, x0
+        near_unknown = cv2.dilate(unknown, _square(3))
+    frontier = cv2.bitwise_and(free, near_unknown)
+    if wall_gap_cells > 0:
+        occupied = cv2.compare(snapshot.tri[y0:y1, x0:x1], OCCUPIED, cv2.CMP_EQ)
+        near_wall = cv2.dilate(occupied, _square(2 * wall_gap_cells + 1))
+        frontier = cv2.bitwise_and(frontier, cv2.bitwise_not(near_wall))
+    return frontier, y0, x0
 
 
 def anything_reachable(snapshot: MapSnapshot, radius_m: float = 0.5) -> bool:
@@ -194,10 +223,10 @@ def group_cells(mask: np.ndarray, min_cells: int = 1) -> tuple[np.ndarray, np.nd
     return _flood_groups(mask.copy(), found.reshape(-1, 2), int(min_cells))
 
 
-def frontier_groups(snapshot: MapSnapshot, denoise_cells: int, min_cells: int
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def frontier_groups(snapshot: MapSnapshot, denoise_cells: int, min_cells: int, base: str = "passable",
+                    wall_gap_cells: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Frontier cells (grid coordinates) grouped, groups smaller than ``min_cells`` dropped."""
-    crop, y0, x0 = frontier_crop(snapshot, denoise_cells)
+    crop, y0, x0 = frontier_crop(snapshot, denoise_cells, base, wall_gap_cells)
     cells, labels, sizes = group_cells(crop, min_cells)
     if cells.shape[0]:
         cells += np.array([y0, x0], dtype=np.int32)

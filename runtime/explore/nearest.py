@@ -1,10 +1,12 @@
 """Yamauchi's frontier-based exploration (1997): go to the nearest accessible, unvisited frontier.
 
-- Frontier cells: FREE cells with an unknown 8-neighbour, raw (no denoising); frontier regions: their
-  8-connected groups of at least the robot's size (``min_region_m``, the Scout-Mini's 0.58 m width).
+- Frontier cells: cells the robot's centre may occupy with an unknown 8-neighbour, raw (no denoising); frontier
+  regions: their 8-connected groups of at least the robot's size (``min_region_m``, the Scout-Mini's 0.58 m
+  width). With none accessible, the same on every free cell (``narrow_fallback``, as ours; frontier_cells.py).
 - Nearest accessible by path: a region's distance is the smallest path distance (``reach_m``, from the map stage,
   not a straight line) to any of its cells, or, for cells inside the inflation, to the nearest reachable cell
-  within the goal adapter's radius; the nearest region wins, regions with no such cell are inaccessible.
+  that sees them within the goal adapter's radius; the nearest region wins, regions with no such cell are
+  inaccessible.
 - Goal: the region's centroid through the shared goal adapter; if the adapter rejects it (a curved frontier's
   centroid can lie far from any reachable cell), the reachable cell nearest the region's cell nearest its
   centroid, or failing that the region's nearest reachable cell.
@@ -96,10 +98,13 @@ class NearestExplorer:
         self._last_plan_s = now_s
         res = snapshot.geometry.resolution_m
         min_cells = max(1, int(math.ceil(self._cfg.min_region_m / res - 1e-9)))
-        cells, labels, sizes = frontier_groups(snapshot, 0, min_cells)
         snap_cells = int(math.floor(self.config.adapter.snap_radius_m / res + 1e-9))
-        dist, centroid, near_cell, shortest, snapped = region_table(snapshot, cells, labels, sizes.shape[0],
-                                                                    snap_cells)
+        for base in ("passable", "free") if self._cfg.narrow_fallback else ("passable",):
+            cells, labels, sizes = frontier_groups(snapshot, 0, min_cells, base, self._cfg.wall_gap_cells)
+            dist, centroid, near_cell, shortest, snapped = region_table(snapshot, cells, labels, sizes.shape[0],
+                                                                        snap_cells)
+            if np.isfinite(dist).any():
+                break
         if not np.isfinite(dist).any():
             if not anything_reachable(snapshot):
                 self.last = Considered(now_s, "wait", extra={"why": "nothing reachable"})

@@ -50,6 +50,7 @@ class RescueResult:
     cost: np.ndarray           # (K,) path_m - gain_weight * size_m
     order: np.ndarray          # (K,) candidate indices, cheapest first
     any_reachable: bool = True  # False: nothing is reachable (robot boxed in, or no map yet)
+    base: str = "passable"      # which frontier definition produced it
 
     @property
     def reachable(self) -> np.ndarray:
@@ -171,19 +172,21 @@ def _clusters(crop, found, y0, x0, min_cells, block, res, ox, oy, bandwidth, max
     return cells, labels, sizes, pts, wts, centres, goal_cells, goals, path, size_m, path - gain_weight * size_m
 
 
-def rescue(snapshot: MapSnapshot, config: FrontierConfig | None = None) -> RescueResult:
+def rescue(snapshot: MapSnapshot, config: FrontierConfig | None = None, base: str = "passable") -> RescueResult:
     """Candidates for the next goal, cheapest first; unreachable ones (no reachable cell that sees their
-    frontier within ``view_radius_m``) last with an infinite cost. Blacklists and hysteresis are the explorer's
-    business."""
+    frontier within ``view_radius_m``) last with an infinite cost. ``base``: frontier cells on the inflated grid
+    (``"passable"``) or, as the fallback, on every free cell (``"free"``; see frontier_cells.py). Blacklists and
+    hysteresis are the explorer's business."""
     cfg = config or FrontierConfig()
     geo = snapshot.geometry
     res = geo.resolution_m
     min_cells = max(1, int(math.ceil(cfg.min_group_m / res - 1e-9)))
-    crop, y0, x0 = frontier_crop(snapshot, cfg.denoise_cells)
+    wall_gap = cfg.wall_gap_cells if base == "free" else 0     # outside the inflation no wall is that near
+    crop, y0, x0 = frontier_crop(snapshot, cfg.denoise_cells, base, wall_gap)
     found = cv2.findNonZero(crop) if crop.size else None
     if found is None:
         z = np.zeros((0, 2), np.int32)
-        return _empty(z, np.zeros(0, np.int32), 0, anything_reachable(snapshot))
+        return _empty(z, np.zeros(0, np.int32), 0, anything_reachable(snapshot), base)
     block = max(1, int(round(cfg.block_m / res)))
     (cells, labels, sizes, pts, wts, centres, goal_cells, goals, path, size_m, cost) = _clusters(
         crop, found.reshape(-1, 2), y0, x0, min_cells, block, res, geo.origin_x_m, geo.origin_y_m,
@@ -191,10 +194,10 @@ def rescue(snapshot: MapSnapshot, config: FrontierConfig | None = None) -> Rescu
         snapshot.cost, float(cfg.gain_weight), int(math.floor(cfg.view_radius_m / res + 1e-9)))
     any_reachable = bool(np.isfinite(path).any()) or anything_reachable(snapshot)
     return RescueResult(cells, labels, int(sizes.shape[0]), pts, wts, centres, goal_cells, goals, path, size_m,
-                        cost, np.argsort(cost, kind="stable"), any_reachable)
+                        cost, np.argsort(cost, kind="stable"), any_reachable, base)
 
 
-def _empty(cells: np.ndarray, labels: np.ndarray, n_groups: int, any_reachable: bool) -> RescueResult:
+def _empty(cells: np.ndarray, labels: np.ndarray, n_groups: int, any_reachable: bool, base: str) -> RescueResult:
     z2, z1 = np.zeros((0, 2)), np.zeros(0)
     return RescueResult(cells, labels, n_groups, z2, z1, z2, np.zeros((0, 2), np.int32), z2, z1, z1, z1,
-                        np.zeros(0, np.int64), any_reachable)
+                        np.zeros(0, np.int64), any_reachable, base)
