@@ -1,6 +1,8 @@
 """Ours: the frontier-rescue explorer (``frontier``), the paper's rescue pipeline (``rescue.py``) with the memory a
 real robot needs around it.
 
+- Frontiers on the inflated grid first; when none of them is reachable, the fallback on every free cell
+  (``narrow_fallback``; pockets behind openings narrower than the robot, looked at from a reachable cell).
 - Blacklist: a goal reported ``failed`` (the planner/controller could not get there) excludes every candidate
   within ``blacklist_radius_m``. A ``preempted`` goal is never a failure. A ``reached`` goal marks its
   surroundings visited (``visited_radius_m``): a frontier still there is a pocket the sensor cannot see from

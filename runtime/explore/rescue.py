@@ -13,12 +13,16 @@ check, on three committed scenes, that every centre plain scikit-learn Mean-Shif
 ours within half a bandwidth.
 
 Each centre becomes a candidate goal: the frontier cell nearest to it (the representative cell of the nearest
-block) moved to the nearest reachable cell outside the inflation that sees it, within ``view_radius_m``
-(``frontier_cells.snap_to_reach``; 2 m: half the effective range, so the unknown beyond is in range from there).
-A candidate is reachable and safe by construction (the shared goal adapter then keeps it as it is); a cluster
-with no such cell is kept, marked unreachable (infinite cost). The cost is the path distance there (``reach_m``, from
-the map stage: one lookup) minus ``gain_weight`` times the frontier length of its cluster (the cells whose
-nearest centre it is). The caller picks the cheapest candidate it may use.
+block), or, if the robot cannot turn there (inside the cost ramp) or cannot stand there (the fallback base),
+the nearest reachable cell that sees it, preferring cells clear of the ramp, within ``view_radius_m``
+(``frontier_cells.snap_to_reach``; 2 m: half the effective range, so the unknown beyond is in range from
+there). A candidate is reachable and outside the inflation by construction (the shared goal adapter then keeps
+it as it is); a cluster with no such cell is kept, marked unreachable (infinite cost). The cost is the path
+distance there (``reach_m``, from the map stage: one lookup) minus ``gain_weight`` times the frontier length of
+its cluster (the cells whose nearest centre it is). The caller picks the cheapest candidate it may use.
+
+Work per call: a few whole-crop OpenCV passes (compare, opening, erosion, dilation, and) over the bounding box
+of the passable cells, then only frontier-sized work in one compiled call.
 """
 from __future__ import annotations
 
