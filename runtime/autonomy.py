@@ -7,28 +7,38 @@ simulator and replay drive the same object. Only the *cost* of a decision is mea
 
 A goal ends in exactly one way, and the explorer is told which:
 - ``reached``: the robot is within ``goal_tolerance_m``;
-- ``failed``: A* found no path, DWA found no legal trajectory for ``blocked_cycles_to_fail`` cycles, or the robot
-  made no progress along the path for ``progress_timeout_s`` (the explorer blacklists it);
+- ``failed``: A* found no path to it, the robot stayed boxed in through ``max_recoveries`` recoveries, or it made
+  no progress along the path for ``progress_timeout_s`` (the explorer blacklists it);
 - ``preempted``: the explorer itself chose another goal (never a failure).
+
+Being boxed in or stalled is the robot's problem, not the goal's, so it is not a failure at first (nav2's progress
+checker and recovery behaviours): after ``blocked_cycles_to_recover`` control cycles in a row with no legal DWA
+trajectory, after ``stall_timeout_s`` without progress along the path (DWA creeping nose-first at a wall stub it
+cannot turn beside), or when A* cannot start because the robot stands in the lethal band beyond the planner's
+escape radius, a recovery motion runs (control/recovery.py: back up, arc back, creep forward or spin, whichever is
+clear over its own length and ends farthest from obstacles), then the path is replanned from where the robot got
+to. Only when ``max_recoveries`` of them in a row have brought no progress does the goal fail.
 """
 from __future__ import annotations
 
 import math
 import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from .config import positive
 from .control.controller import DwaController
+from .control.local_path import resample
+from .control.recovery import Recovery, RecoveryConfig
 from .explore.base import Explorer
 from .mapping.pose_buffer import PoseBuffer
 from .mapping.snapshot import MapSnapshot
 from .mapping.stage import MapStage, MapUpdate
 from .messages import Done, Event, Goal, Path, PlanarScan, Pose2D, Revolution, Severity, VelocityCommand
 from .planning.astar import AStarPlanner
-from .planning.failures import PlanningFailure
+from .planning.failures import PlanningFailure, StartOccupied
 
 
 @dataclass(frozen=True)
@@ -39,15 +49,19 @@ class AutonomyConfig:
     goal_tolerance_m: float = 0.35     # a goal this close counts as reached
     progress_timeout_s: float = 25.0   # no 0.2 m of progress along the path in this long -> failed
     progress_step_m: float = 0.2
-    blocked_cycles_to_fail: int = 40   # DWA with no legal trajectory this many cycles in a row -> failed
+    blocked_cycles_to_recover: int = 10  # DWA with no legal trajectory this many cycles in a row -> a recovery
+    max_recoveries: int = 3            # recoveries in a row without progress in between -> failed
+    stall_timeout_s: float = 6.0       # no progress_step_m of progress in this long -> a recovery
     max_decisions_per_update: int = 4  # failed goals are re-decided at once, but only this often per scan
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
 
     def __post_init__(self) -> None:
         for name in ("recheck_period_s", "replan_period_s", "goal_tolerance_m", "progress_timeout_s",
-                     "progress_step_m"):
+                     "progress_step_m", "stall_timeout_s"):
             positive(name, getattr(self, name))
-        if self.blocked_cycles_to_fail < 1 or self.max_decisions_per_update < 1:
-            raise ValueError("blocked_cycles_to_fail and max_decisions_per_update must be >= 1")
+        for name in ("blocked_cycles_to_recover", "max_recoveries", "max_decisions_per_update"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1 (got {getattr(self, name)})")
 
 
 @dataclass(frozen=True)
@@ -79,6 +93,10 @@ class Autonomy:
         self._last_plan_s = -math.inf
         self._progress = (math.inf, -math.inf)    # (best remaining path length, when it was reached)
         self._blocked_cycles = 0
+        self.recovery = Recovery(controller.robot, controller.config, config.recovery)
+        self.recoveries = 0                      # recovery motions started, over the whole run (telemetry)
+        self._recoveries_in_a_row = 0
+        self._stall_since = -math.inf
         self._events: list[Event] = []
 
     # ------------------------------------------------------------------ inputs
@@ -103,7 +121,14 @@ class Autonomy:
     def control(self, now: float, velocity: tuple[float, float]) -> VelocityCommand:
         zero = VelocityCommand(now, 0.0, 0.0)
         pose = self.poses.latest
-        if self.done is not None or self.snapshot is None or pose is None or self.path is None:
+        if self.done is not None or self.snapshot is None or pose is None or self.goal is None:
+            return zero
+        if self.recovery.active is not None:
+            command = self.recovery.step(self.snapshot, pose, now)
+            if command is not None:
+                return command
+            self._plan(now)                      # the motion is over: replan from where it got to
+        if self.goal is None or self.path is None:
             return zero
         command, debug = self.controller.step(self.snapshot, pose, velocity, self.path, now)
         if debug.status == "goal_reached" or self._within_goal(pose):
@@ -111,13 +136,41 @@ class Autonomy:
             return zero
         if debug.status == "no_legal_trajectory":
             self._blocked_cycles += 1
-            if self._blocked_cycles >= self.config.blocked_cycles_to_fail:
-                self._event(now, "goal_blocked", str(debug.failure))
-                self._finish_goal("failed", now)
+            if self._blocked_cycles >= self.config.blocked_cycles_to_recover:
+                self._recover(now, str(debug.failure))
             return zero
         self._blocked_cycles = 0
         self._check_progress(pose, now)
         return command
+
+    def _recover(self, now: float, why: str, give_up: str = "goal_blocked") -> None:
+        """Boxed in or stalled: start a recovery motion, or fail the goal (event ``give_up``) once
+        ``max_recoveries`` in a row have brought no progress."""
+        self._blocked_cycles = 0
+        self._stall_since = now
+        if self._recoveries_in_a_row >= self.config.max_recoveries:
+            self._event(now, give_up, f"{why}; no progress after {self._recoveries_in_a_row} recoveries")
+            self._finish_goal("failed", now)
+            return
+        self._recoveries_in_a_row += 1
+        motion = self.recovery.choose(self.snapshot, self.poses.latest, now, self._path_ahead())
+        if motion is None:
+            self._event(now, "recovery_blocked", f"{why}; no recovery motion is clear", Severity.INFO)
+            return
+        self.recoveries += 1
+        self.controller.reset()
+        self._event(now, "recovery", f"{motion.name} ({motion.clearance_gain_m:+.2f} m clearance, "
+                    f"{motion.heading_gain_rad:+.2f} rad towards the path) after: {why}", Severity.INFO)
+
+    def _path_ahead(self, ahead_m: float = 0.6) -> tuple[float, float] | None:
+        """The path point ``ahead_m`` beyond the robot's nearest one (where a recovery should turn towards)."""
+        pose = self.poses.latest
+        if self.path is None or pose is None or len(self.path.xy_m) < 2:
+            return None if self.goal is None else (self.goal.x_m, self.goal.y_m)
+        dense = resample(self.path.xy_m, 0.05)
+        i0 = int(np.argmin(np.hypot(dense[:, 0] - pose.x_m, dense[:, 1] - pose.y_m)))
+        x, y = dense[min(i0 + int(ahead_m / 0.05), len(dense) - 1)]
+        return float(x), float(y)
 
     def take_events(self) -> list[Event]:
         out, self._events = self._events, []
@@ -153,7 +206,10 @@ class Autonomy:
             self._report("preempted")
         self.goal = result
         self._progress = (math.inf, now)
+        self._stall_since = now
         self._blocked_cycles = 0
+        self._recoveries_in_a_row = 0
+        self.recovery.cancel()
         self.controller.reset()
         return not self._plan(now)
 
@@ -170,6 +226,12 @@ class Autonomy:
         try:
             self.path = self.planner.plan(self.snapshot, (pose.x_m, pose.y_m), (self.goal.x_m, self.goal.y_m))
             return True
+        except StartOccupied as exc:         # where the robot stands, not where it goes: recover, keep the goal
+            self.path = None
+            if self.recovery.active is None:
+                self._event(now, "plan_start_blocked", str(exc))
+                self._recover(now, f"StartOccupied: {exc}")
+            return self.goal is not None
         except PlanningFailure as exc:
             self._event(now, "plan_failed", f"{type(exc).__name__}: {exc}")
             self._finish_goal("failed", now)
@@ -180,6 +242,7 @@ class Autonomy:
             return
         self._report(outcome)
         self.goal, self.path = None, None
+        self.recovery.cancel()
         self._last_decide_s = -math.inf          # decide again on the next map update
 
     def _report(self, outcome: str) -> None:
@@ -191,9 +254,14 @@ class Autonomy:
         best, since = self._progress
         if remaining < best - self.config.progress_step_m:
             self._progress = (remaining, now)
+            self._stall_since = now
+            self._recoveries_in_a_row = 0
         elif now - since > self.config.progress_timeout_s:
             self._event(now, "goal_no_progress", f"{remaining:.2f} m left after {now - since:.0f} s")
             self._finish_goal("failed", now)
+        elif now - self._stall_since > self.config.stall_timeout_s:
+            self._recover(now, f"no progress for {now - self._stall_since:.0f} s ({remaining:.2f} m left)",
+                          give_up="goal_stalled")
 
     def _remaining_m(self, pose: Pose2D) -> float:
         """Path length still to go: from the robot's nearest point on the path to its end."""

@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+from drivers.scout.command_gate import _ramp as gate_ramp
 from runtime.control import ControllerConfig, DwaController, NoLegalTrajectory, goal_reached
 from runtime.mapping.layers import snapshot_from_tri
 from runtime.mapping.snapshot import FREE, OCCUPIED, GridGeometry, MapSnapshot
@@ -48,14 +49,23 @@ def touches_occupied(tri: np.ndarray, x, y, yaw) -> bool:
     return bool((tri[iy[inside], ix[inside]] == OCCUPIED).any())
 
 
-def sweep_collides(tri, pose: Pose2D, v, omega, horizon=1.5, dt=0.005) -> bool:
-    """Independent check of a constant-velocity arc: unicycle Euler steps of 5 ms, dense footprint points."""
-    n = int(round(horizon / dt))
-    yaw = pose.yaw_rad + omega * dt * np.arange(1, n + 1)
-    mid = yaw - 0.5 * omega * dt
-    x = pose.x_m + np.cumsum(v * dt * np.cos(mid))
-    y = pose.y_m + np.cumsum(v * dt * np.sin(mid))
-    return touches_occupied(tri, x, y, yaw)
+def sweep_collides(tri, pose: Pose2D, v, omega, horizon=1.5, dt=0.005, start=None) -> bool:
+    """Independent check of what the robot drives towards target (v, omega): from the measured velocity ``start``
+    (default: already at the target, a constant arc) the command gate's ramp at the robot's limits, then holding;
+    unicycle Euler steps of 5 ms, dense footprint points."""
+    cv, cw = (v, omega) if start is None else start
+    xs, ys, yaws = [], [], []
+    x, y, yaw = pose.x_m, pose.y_m, pose.yaw_rad
+    for _ in range(int(round(horizon / dt))):
+        nv = gate_ramp(cv, v, dt, ROBOT.max_accel_mps2, ROBOT.max_decel_mps2)
+        nw = gate_ramp(cw, omega, dt, ROBOT.max_alpha_radps2, ROBOT.max_alpha_radps2)
+        vm, wm = 0.5 * (cv + nv), 0.5 * (cw + nw)
+        x += vm * dt * math.cos(yaw + 0.5 * wm * dt)
+        y += vm * dt * math.sin(yaw + 0.5 * wm * dt)
+        yaw += wm * dt
+        cv, cw = nv, nw
+        xs.append(x), ys.append(y), yaws.append(yaw)
+    return touches_occupied(tri, np.array(xs), np.array(ys), np.array(yaws))
 
 
 def random_scene(rng: np.random.Generator):
@@ -88,11 +98,13 @@ def test_never_chooses_a_colliding_trajectory_in_random_scenes():
         if dbg.status == "ok":
             chosen += 1
             assert dbg.why(dbg.chosen) == ""
-            assert not sweep_collides(tri, pose, cmd.v_mps, cmd.omega_radps)
+            # what the robot drives: the gate's ramp from the measured velocity to the chosen target
+            assert not sweep_collides(tri, pose, dbg.v_mps[dbg.chosen], dbg.omega_radps[dbg.chosen], start=vel)
+            assert dbg.window.contains(cmd.v_mps, cmd.omega_radps)    # the command is one period of that ramp
         elif dbg.status == "no_legal_trajectory":
             failures += 1
             assert (cmd.v_mps, cmd.omega_radps) == (0.0, 0.0)
-    assert chosen >= 15 and failures >= 3 and vetoed > 500         # the scenes are crowded enough for the check to mean something
+    assert chosen >= 15 and failures >= 2 and vetoed > 2000        # the scenes are crowded enough for the check to mean something
 
 
 def test_vetoed_trajectories_really_collide():
@@ -105,7 +117,7 @@ def test_vetoed_trajectories_really_collide():
         idx = [i for i, r in enumerate(dbg.veto) if r == "collision"]
         for i in idx[:: max(1, len(idx) // 5)]:
             # sampled at <= 5 cm of corner travel, so the dense sweep must find the contact too
-            assert sweep_collides(tri, pose, dbg.v_mps[i], dbg.omega_radps[i], horizon=1.55)
+            assert sweep_collides(tri, pose, dbg.v_mps[i], dbg.omega_radps[i], horizon=1.55, start=vel)
             confirmed += 1
     assert confirmed >= 5
 
@@ -130,15 +142,18 @@ def test_rotation_in_place_only_where_the_circumscribed_circle_is_clear():
 
 
 def test_boxed_in_gives_zero_command_and_the_tally():
-    tri = np.full((60, 60), FREE, np.uint8)
+    # 1 cm cells: walls 4 mm (x) and 1 cm (y) beyond the nominally padded rectangle (0.326 x 0.310 half-extents).
+    # From rest the slowest straight sample moves 7.5 mm in the horizon and the slowest turn 0.0225 rad: nothing
+    # is legal, yet the start itself is clear at the nominal padding (so the padding ladder does not apply).
+    res = 0.01
+    tri = np.full((300, 300), FREE, np.uint8)
     x, y = 1.5, 1.5
-    # walls 2 cm beyond the padded rectangle on every side: nothing can move, nothing can turn
-    x0, x1 = int((x - 0.36) / RES), int((x + 0.36) / RES)
-    y0, y1 = int((y - 0.345) / RES), int((y + 0.345) / RES)
-    tri[y0, x0:x1 + 1] = tri[y1, x0:x1 + 1] = OCCUPIED
-    tri[y0:y1 + 1, x0] = tri[y0:y1 + 1, x1] = OCCUPIED
+    tri[:, :117] = tri[:, 183:] = OCCUPIED           # inner edges at x = 1.17 and 1.83
+    tri[:118, :] = tri[182:, :] = OCCUPIED           # inner edges at y = 1.18 and 1.82
+    s = snapshot_from_tri(tri, GridGeometry(res, 0.0, 0.0, *tri.shape), (x, y), 0.0)
     ctl = DwaController()
-    cmd, dbg = ctl.step(snap(tri), Pose2D(0.0, x, y, 0.0), (0.0, 0.0), path_of((x, y), (2.8, 1.5)), 4.0)
+    cmd, dbg = ctl.step(s, Pose2D(0.0, x, y, 0.0), (0.0, 0.0), path_of((x, y), (2.8, 1.5)), 4.0)
+    assert dbg.padding_m == ctl.config.footprint_padding_m
     assert (cmd.v_mps, cmd.omega_radps, cmd.stamp_s) == (0.0, 0.0, 4.0)
     assert dbg.status == "no_legal_trajectory" and isinstance(dbg.failure, NoLegalTrajectory)
     assert sum(dbg.failure.tally.values()) == dbg.failure.candidates == dbg.n_candidates > 0
@@ -147,15 +162,39 @@ def test_boxed_in_gives_zero_command_and_the_tally():
     assert all(dbg.why(i) for i in range(dbg.n_candidates))
 
 
-def test_driving_fast_at_a_wall_has_no_legal_trajectory():
+def test_start_overlapping_an_obstacle_beyond_the_escape_depth_vetoes_everything():
+    tri = np.full((60, 60), FREE, np.uint8)
+    x, y = 1.5, 1.5
+    tri[int(y / RES), int((x + 0.2) / RES)] = OCCUPIED        # a cell well inside the rectangle
+    ctl = DwaController()
+    cmd, dbg = ctl.step(snap(tri), Pose2D(0.0, x, y, 0.0), (0.0, 0.0), path_of((x, y), (2.8, 1.5)), 1.0)
+    assert dbg.status == "no_legal_trajectory" and (cmd.v_mps, cmd.omega_radps) == (0.0, 0.0)
+    assert dbg.padding_m is None and dbg.failure.tally == {"start_in_collision": dbg.n_candidates}
+
+
+def test_driving_fast_at_a_wall_brakes_and_the_chosen_ramp_stops_short():
     tri = np.full((60, 60), FREE, np.uint8)
     tri[:, 40] = OCCUPIED                              # wall at x = 2.0 m
     ctl = DwaController()
     pose = Pose2D(0.0, 1.2, 1.5, 0.0)                  # front bumper 0.5 m from the wall, at full speed
     cmd, dbg = ctl.step(snap(tri), pose, MotionState(0.0, 1.0, 0.0), path_of((1.2, 1.5), (2.5, 1.5)), 1.0)
+    assert dbg.status == "ok"
+    # holding anything near full speed for the horizon hits the wall; what is legal brakes hard, now
+    fast = dbg.v_mps >= 0.7
+    assert fast.any() and all(dbg.why(i) == "collision" for i in np.flatnonzero(fast))
+    assert cmd.v_mps == pytest.approx(dbg.window.v_min_mps) and dbg.window.v_min_mps > 0.8
+    assert dbg.chosen_xy_m[:, 0].max() + 0.306 + ctl.config.footprint_padding_m < 2.0
+    assert not sweep_collides(tri, pose, dbg.v_mps[dbg.chosen], dbg.omega_radps[dbg.chosen], start=(1.0, 0.0))
+
+
+def test_driving_fast_at_a_wall_too_close_to_stop_has_no_legal_trajectory():
+    tri = np.full((60, 60), FREE, np.uint8)
+    tri[:, 40] = OCCUPIED
+    ctl = DwaController()
+    pose = Pose2D(0.0, 1.55, 1.5, 0.0)                 # bumper 0.13 m off; braking from 1 m/s takes 0.25 m
+    cmd, dbg = ctl.step(snap(tri), pose, MotionState(0.0, 1.0, 0.0), path_of((1.55, 1.5), (2.5, 1.5)), 1.0)
     assert dbg.status == "no_legal_trajectory" and (cmd.v_mps, cmd.omega_radps) == (0.0, 0.0)
     assert dbg.failure.tally == {"collision": dbg.n_candidates}
-    assert dbg.window.v_min_mps > 0.8                  # braking to zero is beyond one period: not a candidate
 
 
 def test_goal_reached_and_no_path():
@@ -180,7 +219,7 @@ def test_straight_path_in_open_space_goes_straight_and_speeds_up():
     assert abs(cmd.omega_radps) < 0.05
     assert dbg.chosen == int(np.argmin(dbg.total_cost))
     assert set(dbg.critic_costs) == {"obstacle_clearance", "path_alignment", "goal_distance",
-                                     "forward_preference", "oscillation"}
+                                     "forward_preference", "oscillation", "inflation", "padding_escape"}
     assert dbg.chosen_xy_m[-1, 0] > pose.x_m + 0.5
 
 

@@ -4,20 +4,30 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from ..config import positive
-from .critics import (ForwardPreferenceConfig, GoalDistanceConfig, ObstacleClearanceConfig, OscillationConfig,
-                      PathAlignmentConfig)
+from .critics import (ForwardPreferenceConfig, GoalDistanceConfig, InflationConfig, ObstacleClearanceConfig,
+                      OscillationConfig, PaddingEscapeConfig, PathAlignmentConfig)
 
 
 @dataclass(frozen=True)
 class ControllerConfig:
     """DWA: sample (v, omega) in the window reachable within one control period, roll each out at constant
-    velocity for ``horizon_s``, veto the ones whose exact footprint touches an occupied cell, score the rest."""
+    velocity for ``horizon_s``, veto the ones whose exact footprint touches an occupied cell, score the rest.
+
+    Padding is nominal, not absolute: when the current pose already touches at ``footprint_padding_m`` (a map
+    update, odometry, a cell that rasterised a wall a few cm into free space), the rollouts are checked at the
+    largest padding the pose clears, in steps of ``padding_step_m`` down to ``-escape_depth_m`` (a shrunken
+    rectangle), so the robot may move but never deeper; beyond that the start itself is in collision."""
     control_period_s: float = 0.05      # 20 Hz: the velocity window is what the accel limits allow in one period
     horizon_s: float = 1.5              # rollout length; at 1 m/s, 1.5 m of look-ahead for collisions
-    v_samples: int = 11                 # across the window, plus 0 and the current v when inside it
+    target_window_s: float = 0.5        # targets are sampled over what the accel limits reach in this long;
+                                        # each rollout ramps there at those limits (ramp.py)
+    v_samples: int = 11                 # across the target window, plus 0 and the current v when inside it
     omega_samples: int = 21
     sample_spacing_m: float = 0.0       # max footprint-corner travel between collision samples; 0 = map resolution
     footprint_padding_m: float = 0.02   # added to each side of the 0.612 x 0.580 m rectangle
+    padding_step_m: float = 0.01        # the ladder of paddings tried at the current pose when it touches
+    escape_depth_m: float = 0.05        # how far (one cell) a map obstacle may overlap the true rectangle at the
+                                        # current pose and the robot still drive out; deeper = start_in_collision
     unknown_is_obstacle: bool = False   # footprint collides with UNKNOWN cells too (and the world beyond the map)
     in_place_v_mps: float = 0.02        # |v| at or below this with omega != 0 is a rotation in place: allowed only
                                         # where the circumscribed circle (+ padding) is clear
@@ -29,11 +39,26 @@ class ControllerConfig:
     goal_distance: GoalDistanceConfig = field(default_factory=GoalDistanceConfig)
     forward_preference: ForwardPreferenceConfig = field(default_factory=ForwardPreferenceConfig)
     oscillation: OscillationConfig = field(default_factory=OscillationConfig)
+    inflation: InflationConfig = field(default_factory=InflationConfig)
+    padding_escape: PaddingEscapeConfig = field(default_factory=PaddingEscapeConfig)
 
     def __post_init__(self) -> None:
-        for name in ("control_period_s", "horizon_s", "lookahead_m", "path_spacing_m", "goal_tolerance_m"):
+        for name in ("control_period_s", "horizon_s", "target_window_s", "lookahead_m", "path_spacing_m",
+                     "goal_tolerance_m"):
             positive(name, getattr(self, name))
         if self.v_samples < 2 or self.omega_samples < 2:
             raise ValueError("v_samples and omega_samples must be >= 2")
         if self.sample_spacing_m < 0 or self.footprint_padding_m < 0 or self.in_place_v_mps < 0:
             raise ValueError("sample_spacing_m, footprint_padding_m and in_place_v_mps must be >= 0")
+        positive("padding_step_m", self.padding_step_m)
+        if self.escape_depth_m < 0:
+            raise ValueError(f"escape_depth_m must be >= 0 (got {self.escape_depth_m})")
+
+    def padding_levels_m(self) -> tuple[float, ...]:
+        """Nominal padding first, then down in ``padding_step_m`` steps (0 always included) to -escape_depth_m."""
+        levels, pad = [], self.footprint_padding_m
+        while pad > -self.escape_depth_m - 1e-9:
+            levels.append(round(pad, 6))
+            pad -= self.padding_step_m
+        levels += [0.0, -self.escape_depth_m]
+        return tuple(sorted(set(levels), reverse=True))

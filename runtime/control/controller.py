@@ -3,11 +3,19 @@
 ``step(snapshot, pose, velocity, path, now) -> (VelocityCommand, DwaDebug)``. It never reads a clock (``now`` is
 handed in) and keeps no state but the oscillation critic's. Per cycle:
 
-1. window + rollouts (dwa.py); 2. exact footprint check of every rollout against OCCUPIED cells (footprint.py):
-   a colliding rollout is vetoed "collision"; 3. a rotation in place (|v| <= ``in_place_v_mps``, omega != 0) is
-   vetoed "rotation_blocked" unless the circumscribed circle is clear; 4. critics score (and may veto, by name);
-5. the cheapest legal rollout's (v, omega) is the command. With nothing legal the command is zero and
-   ``DwaDebug.failure`` is a ``NoLegalTrajectory`` with the tally of veto reasons.
+1. the padding for this cycle: the nominal ``footprint_padding_m`` if the current pose clears it, else the largest
+   level of ``ControllerConfig.padding_levels_m()`` it clears (never deeper than the robot already is, so a robot
+   pushed inside its padding can still get out); if even ``-escape_depth_m`` touches, every candidate is vetoed
+   "start_in_collision";
+2. candidates: targets (v, omega) over the window the limits reach in ``target_window_s`` (dwa.py), each rolled
+   out as the robot would drive it: ramping from the measured velocity at the limits, then holding (ramp.py);
+3. exact footprint check of every rollout at that padding against OCCUPIED cells (footprint.py): a colliding
+   rollout is vetoed "collision"; 4. a target that ends in a rotation in place (|v| <= ``in_place_v_mps``,
+   omega != 0) is vetoed "rotation_blocked" unless the circumscribed circle (+ the padding, if positive) is clear
+   where the rotation begins; 5. critics score (and may veto, by name);
+6. the cheapest legal target wins and the command is the first control period of its ramp (inside the
+   one-period window ``DwaDebug.window``). With nothing legal the command is zero and ``DwaDebug.failure`` is a
+   ``NoLegalTrajectory`` with the tally of veto reasons.
 """
 from __future__ import annotations
 
@@ -20,14 +28,16 @@ from ..mapping.snapshot import MapSnapshot
 from ..messages import Goal, MotionState, Path, Pose2D, VelocityCommand
 from ..robot import RobotGeometry
 from .config import ControllerConfig
-from .critics import (CriticContext, ForwardPreferenceCritic, GoalDistanceCritic, ObstacleClearanceCritic,
-                      OscillationCritic, PathAlignmentCritic)
-from .dwa import TrajectoryGenerator, VelocityWindow, sample_velocities, velocity_window
-from .footprint import ObstacleWindow, check_rollouts
+from .critics import (CriticContext, ForwardPreferenceCritic, GoalDistanceCritic, InflationCritic,
+                      ObstacleClearanceCritic, OscillationCritic, PaddingEscapeCritic, PathAlignmentCritic)
+from .dwa import Rollouts, VelocityWindow, sample_velocities, velocity_window
+from .footprint import ObstacleWindow, clear_padding, count_hits, scan_rollouts
 from .local_path import LocalPath
+from .ramp import RampedTrajectoryGenerator
 
 COLLISION = "collision"
 ROTATION_BLOCKED = "rotation_blocked"
+START_IN_COLLISION = "start_in_collision"
 
 
 @dataclass(frozen=True)
@@ -48,16 +58,20 @@ class DwaDebug:
     stamp_s: float
     status: str                                  # "ok" | "goal_reached" | "no_path" | "no_legal_trajectory"
     failure: NoLegalTrajectory | None = None
-    window: VelocityWindow | None = None
-    v_mps: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    omega_radps: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    window: VelocityWindow | None = None         # what one control period reaches: where the command lies
+    target_window: VelocityWindow | None = None  # where the targets were sampled
+    v_mps: np.ndarray = field(default_factory=lambda: np.zeros(0))          # per candidate: target v
+    omega_radps: np.ndarray = field(default_factory=lambda: np.zeros(0))    # ... and target omega
     total_cost: np.ndarray = field(default_factory=lambda: np.zeros(0))     # inf where vetoed
     veto: tuple[str, ...] = ()                   # per candidate: "" if legal, else the first veto reason
     veto_tally: dict[str, int] = field(default_factory=dict)
     critic_costs: dict[str, np.ndarray] = field(default_factory=dict)       # scaled, per critic
     chosen: int | None = None
     chosen_xy_m: np.ndarray | None = None        # (T, 2) the chosen rollout, for display
+    chosen_yaw_rad: np.ndarray | None = None     # (T,) its headings
+    t_s: np.ndarray | None = None                # (T,) the rollouts' sample times
     first_hit: np.ndarray | None = None          # (K,) index of each rollout's first colliding pose, -1 if none
+    padding_m: float | None = None               # the padding the rollouts were checked at (None: start collides)
 
     @property
     def n_candidates(self) -> int:
@@ -89,9 +103,11 @@ class DwaController:
         self.config = config
         self.critics = [ObstacleClearanceCritic(config.clearance), PathAlignmentCritic(config.path_alignment),
                         GoalDistanceCritic(config.goal_distance), ForwardPreferenceCritic(config.forward_preference),
-                        OscillationCritic(config.oscillation)]
+                        OscillationCritic(config.oscillation), InflationCritic(config.inflation),
+                        PaddingEscapeCritic(config.padding_escape)]
         pad = config.footprint_padding_m
-        self.half_length_m = 0.5 * robot.length_m + pad
+        self.padding_levels_m = config.padding_levels_m()
+        self.half_length_m = 0.5 * robot.length_m + pad       # nominal padded half-extents
         self.half_width_m = 0.5 * robot.width_m + pad
         self.rotation_radius_m = robot.circumscribed_radius_m + pad
 
@@ -115,23 +131,26 @@ class DwaController:
 
         cfg = self.config
         window = velocity_window(self.robot, v0, w0, cfg.control_period_s)
-        v, w = sample_velocities(window, cfg.v_samples, cfg.omega_samples, (v0, w0))
+        targets = velocity_window(self.robot, v0, w0, max(cfg.target_window_s, cfg.control_period_s))
+        v, w = sample_velocities(targets, cfg.v_samples, cfg.omega_samples, (v0, w0))
         spacing = cfg.sample_spacing_m or snapshot.geometry.resolution_m
-        rollouts = TrajectoryGenerator(self.robot, cfg.horizon_s, spacing).rollouts(pose, v, w)
-        reach = float(np.abs(v).max()) * cfg.horizon_s + self.rotation_radius_m + 2 * snapshot.geometry.resolution_m
+        gen = RampedTrajectoryGenerator(self.robot, cfg.horizon_s, spacing)
+        rollouts = gen.rollouts(pose, (v0, w0), v, w)
+        reach = (max(float(np.abs(v).max()), abs(v0)) * cfg.horizon_s + self.rotation_radius_m
+                 + 2 * snapshot.geometry.resolution_m)
         obstacles = ObstacleWindow.around(snapshot, pose.x_m, pose.y_m, reach, cfg.unknown_is_obstacle)
-        first_hit, pose_dist = check_rollouts(obstacles, rollouts.x_m, rollouts.y_m, rollouts.yaw_rad,
-                                             self.half_length_m, self.half_width_m)
-
+        a0, b0 = 0.5 * self.robot.length_m, 0.5 * self.robot.width_m
+        pad = clear_padding(obstacles, pose.x_m, pose.y_m, pose.yaw_rad, a0, b0, self.padding_levels_m)
+        scan = scan_rollouts(obstacles, rollouts.x_m, rollouts.y_m, rollouts.yaw_rad, a0 + (pad or 0.0),
+                             b0 + (pad or 0.0))
         veto = np.full(len(v), "", dtype=object)
-        veto[first_hit >= 0] = COLLISION
-        in_place = (np.abs(v) <= cfg.in_place_v_mps) & (w != 0.0) & (veto == "")
-        if in_place.any() and not obstacles.circle_clear(pose.x_m, pose.y_m, self.rotation_radius_m):
-            veto[in_place] = ROTATION_BLOCKED
+        veto[scan.first_hit >= 0] = COLLISION
+        if pad is None:
+            veto[:] = START_IN_COLLISION
+        else:
+            veto[self._rotation_blocked(obstacles, pose, (v0, w0), rollouts, pad, veto == "")] = ROTATION_BLOCKED
 
-        local = LocalPath.of(path.xy_m, pose.x_m, pose.y_m, cfg.lookahead_m, cfg.path_spacing_m)
-        ctx = CriticContext(rollouts=rollouts, pose=pose, velocity=(v0, w0), obstacle_dist_m=pose_dist,
-                            local_path=local, robot=self.robot, now_s=now)
+        ctx = self._context(snapshot, pose, (v0, w0), path, rollouts, scan, obstacles, pad, veto == "", now)
         total = np.zeros(len(v))
         scaled: dict[str, np.ndarray] = {}
         for critic in self.critics:
@@ -145,8 +164,9 @@ class DwaController:
         tally: dict[str, int] = {}
         for reason in veto[~legal]:
             tally[reason] = tally.get(reason, 0) + 1
-        common = dict(stamp_s=now, window=window, v_mps=v, omega_radps=w, total_cost=total, veto=tuple(veto),
-                      veto_tally=tally, critic_costs=scaled, first_hit=first_hit)
+        common = dict(stamp_s=now, window=window, target_window=targets, v_mps=v, omega_radps=w, total_cost=total,
+                      veto=tuple(veto), veto_tally=tally, critic_costs=scaled, first_hit=scan.first_hit,
+                      padding_m=pad, t_s=rollouts.t_s)
         if not legal.any():
             self._observe(0.0, 0.0, pose, now)
             failure = NoLegalTrajectory(stamp_s=now, candidates=len(v), tally=tally)
@@ -154,8 +174,47 @@ class DwaController:
         best = int(np.argmin(total))
         self._observe(float(v[best]), float(w[best]), pose, now)
         xy = np.column_stack((rollouts.x_m[best], rollouts.y_m[best]))
-        cmd = VelocityCommand(stamp_s=now, v_mps=float(v[best]), omega_radps=float(w[best]))
-        return cmd, DwaDebug(status="ok", chosen=best, chosen_xy_m=xy, **common)
+        cv, cw = gen.first_command((v0, w0), float(v[best]), float(w[best]), cfg.control_period_s)
+        cmd = VelocityCommand(stamp_s=now, v_mps=cv, omega_radps=cw)
+        return cmd, DwaDebug(status="ok", chosen=best, chosen_xy_m=xy, chosen_yaw_rad=rollouts.yaw_rad[best].copy(),
+                             **common)
+
+    def _rotation_blocked(self, obstacles: ObstacleWindow, pose: Pose2D, velocity: tuple[float, float],
+                          rollouts: Rollouts, pad: float, candidates: np.ndarray) -> np.ndarray:
+        """Targets among ``candidates`` that end in a rotation in place where the circumscribed circle is not
+        clear. The rotation begins once v has ramped down to ``in_place_v_mps``: at once from (near) rest, else
+        where the braking ends, which is the same time for every target (v's ramp does not depend on omega)."""
+        cfg = self.config
+        v, w = rollouts.v_mps, rollouts.omega_radps
+        in_place = candidates & (np.abs(v) <= cfg.in_place_v_mps) & (w != 0.0)
+        out = np.zeros(len(v), dtype=bool)
+        if not in_place.any():
+            return out
+        radius = self.robot.circumscribed_radius_m + max(pad, 0.0)
+        braking_s = max(0.0, abs(velocity[0]) - cfg.in_place_v_mps) / self.robot.max_decel_mps2
+        if braking_s <= 0.0:
+            out[in_place] = not obstacles.circle_clear(pose.x_m, pose.y_m, radius)
+            return out
+        j = min(int(np.searchsorted(rollouts.t_s, braking_s)), len(rollouts.t_s) - 1)
+        for k in np.flatnonzero(in_place):
+            out[k] = not obstacles.circle_clear(float(rollouts.x_m[k, j]), float(rollouts.y_m[k, j]), radius)
+        return out
+
+    def _context(self, snapshot: MapSnapshot, pose: Pose2D, velocity: tuple[float, float], path: Path,
+                 rollouts: Rollouts, scan, obstacles: ObstacleWindow, pad: float | None, legal: np.ndarray,
+                 now: float) -> CriticContext:
+        cfg = self.config
+        padding_hits = None
+        if pad is not None and pad < cfg.footprint_padding_m and legal.any():
+            # inside the nominal padding: how long each legal rollout stays there (the escape critic's input)
+            rows = np.flatnonzero(legal)
+            padding_hits = np.zeros(len(legal))
+            padding_hits[rows] = count_hits(obstacles, rollouts.x_m, rollouts.y_m, rollouts.yaw_rad, rows,
+                                            self.half_length_m, self.half_width_m)
+        local = LocalPath.of(path.xy_m, pose.x_m, pose.y_m, cfg.lookahead_m, cfg.path_spacing_m)
+        return CriticContext(rollouts=rollouts, pose=pose, velocity=velocity, obstacle_dist_m=scan.dist_m,
+                             local_path=local, robot=self.robot, now_s=now, pose_cost=scan.cost,
+                             padding_hits=padding_hits, start_dist_m=obstacles.distance_at(pose.x_m, pose.y_m))
 
     def _observe(self, v: float, w: float, pose: Pose2D, now: float) -> None:
         for critic in self.critics:

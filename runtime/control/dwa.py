@@ -5,13 +5,15 @@ accel/decel limits, intersected with the exploration limits (max_v, max_reverse,
 sampled pair, poses along the arc at T times up to the horizon, in closed form (chord = v t sinc(omega t / 2) along
 yaw0 + omega t / 2, exact for any omega including 0). T is chosen so no point of the footprint moves more than
 ``spacing_m`` between samples (|v| + |omega| * circumscribed radius), which makes the sampled collision test as good
-as a swept one at map resolution.
+as a swept one at map resolution. The arcs are written by a numba kernel in one pass (a cycle makes ~12,000 poses;
+numpy's temporaries cost more than the arithmetic).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from ..messages import Pose2D
@@ -45,10 +47,15 @@ def velocity_window(robot: RobotGeometry, v_mps: float, omega_radps: float, dt_s
                           max(w - dw, -robot.max_omega_radps), min(w + dw, robot.max_omega_radps))
 
 
+ZERO_SNAP = 1e-9          # a sample this close to 0 is 0: linspace leaves 1e-17 residues that are "moving"
+
+
 def _axis(lo: float, hi: float, n: int, current: float) -> np.ndarray:
     values = np.linspace(lo, hi, n)
     extra = [x for x in (0.0, current) if lo <= x <= hi]
-    return np.unique(np.concatenate((values, extra)))
+    values = np.concatenate((values, extra))
+    values[np.abs(values) < ZERO_SNAP] = 0.0
+    return np.unique(values)
 
 
 def sample_velocities(window: VelocityWindow, n_v: int, n_omega: int, current: tuple[float, float]
@@ -64,6 +71,23 @@ def sample_velocities(window: VelocityWindow, n_v: int, n_omega: int, current: t
     return v[moving], w[moving]
 
 
+@numba.njit(cache=True, nogil=True)
+def _arcs(x0, y0, yaw0, v, w, t, xs, ys, yaws):  # pragma: no cover - compiled
+    """Closed-form constant-(v, omega) arcs: chord v t sinc(omega t / 2) along yaw0 + omega t / 2."""
+    for k in range(v.shape[0]):
+        for j in range(t.shape[0]):
+            half = 0.5 * w[k] * t[j]
+            if abs(half) > 1e-4:
+                sinc = math.sin(half) / half
+            else:                                  # Taylor: exact to ~1e-17 here, no 0/0
+                sinc = 1.0 - half * half / 6.0
+            chord = v[k] * t[j] * sinc
+            mid = yaw0 + half
+            xs[k, j] = x0 + chord * math.cos(mid)
+            ys[k, j] = y0 + chord * math.sin(mid)
+            yaws[k, j] = yaw0 + 2.0 * half
+
+
 class TrajectoryGenerator:
     def __init__(self, robot: RobotGeometry, horizon_s: float, spacing_m: float) -> None:
         self.robot = robot
@@ -75,11 +99,10 @@ class TrajectoryGenerator:
         return max(2, int(math.ceil(self.horizon_s * reach / self.spacing_m)))
 
     def rollouts(self, pose: Pose2D, v: np.ndarray, w: np.ndarray) -> Rollouts:
-        t = np.linspace(self.horizon_s / self.n_samples(v, w), self.horizon_s, self.n_samples(v, w))
-        half = 0.5 * w[:, None] * t[None, :]
-        chord = v[:, None] * t[None, :] * np.sinc(half / np.pi)       # np.sinc(x) = sin(pi x) / (pi x)
-        mid = pose.yaw_rad + half
-        x = pose.x_m + chord * np.cos(mid)
-        y = pose.y_m + chord * np.sin(mid)
-        yaw = pose.yaw_rad + 2.0 * half
+        n = self.n_samples(v, w)
+        t = np.linspace(self.horizon_s / n, self.horizon_s, n)
+        v = np.ascontiguousarray(v, dtype=np.float64)
+        w = np.ascontiguousarray(w, dtype=np.float64)
+        x, y, yaw = (np.empty((len(v), n)) for _ in range(3))
+        _arcs(float(pose.x_m), float(pose.y_m), float(pose.yaw_rad), v, w, t, x, y, yaw)
         return Rollouts(v_mps=v, omega_radps=w, t_s=t, x_m=x, y_m=y, yaw_rad=yaw)

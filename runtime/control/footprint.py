@@ -11,6 +11,11 @@ distance transform at the pose: a pose far from every obstacle (> circumscribed 
 clear, one whose nearest obstacle centre lies inside the inscribed circle collides, and only the band in between
 runs the exact test, over the occupied cells under the rectangle's bounding box (found row by row through a
 next-occupied-column table, so free cells cost nothing). A rollout stops at its first collision.
+
+The same pass reads the planner's cost layer (``MapSnapshot.cost``: ramp, lethal, unknown) under each pose's
+centre, for the inflation critic. ``clear_padding`` finds how deep inside its padding the robot already stands (the
+controller never lets a rollout go deeper), and ``count_hits`` counts the poses of each rollout that touch at a
+given padding (the padding-escape critic's measure of how long a rollout stays inside).
 """
 from __future__ import annotations
 
@@ -24,6 +29,7 @@ import numpy as np
 from ..mapping.snapshot import OCCUPIED, UNKNOWN, MapSnapshot
 
 FAR_M = 1.0e6            # distance reported where the window holds no obstacle at all
+UNKNOWN_COST = 255       # MapSnapshot.cost of an unknown cell (the map stage's code)
 
 
 @dataclass(frozen=True)
@@ -41,10 +47,13 @@ class ObstacleWindow:
     origin_y_m: float
     resolution_m: float
     next_occ: np.ndarray | None = None
+    cost: np.ndarray | None = None      # uint8 planner cost in the same crop (255 = unknown / beyond the map)
 
     def __post_init__(self) -> None:
         if self.next_occ is None:
             object.__setattr__(self, "next_occ", next_occupied(self.occ))
+        if self.cost is None:
+            object.__setattr__(self, "cost", np.zeros(self.occ.shape, dtype=np.uint8))
 
     @classmethod
     def around(cls, snapshot: MapSnapshot, x_m: float, y_m: float, radius_m: float,
@@ -56,18 +65,27 @@ class ObstacleWindow:
         y0, x0 = cy - r, cx - r
         size = 2 * r + 1
         occ = np.full((size, size), 1 if unknown_is_obstacle else 0, dtype=np.uint8)
+        cost = np.full((size, size), UNKNOWN_COST, dtype=np.uint8)
         sy0, sy1 = max(y0, 0), min(y0 + size, geo.height)
         sx0, sx1 = max(x0, 0), min(x0 + size, geo.width)
         if sy0 < sy1 and sx0 < sx1:
             tri = snapshot.tri[sy0:sy1, sx0:sx1]
             blocked = (tri == OCCUPIED) | (tri == UNKNOWN) if unknown_is_obstacle else tri == OCCUPIED
             occ[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] = blocked
+            cost[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] = snapshot.cost[sy0:sy1, sx0:sx1]
         if occ.any():
             dist = cv2.distanceTransform(1 - occ, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * np.float32(res)
         else:
             dist = np.full(occ.shape, FAR_M, dtype=np.float32)
         return cls(occ=occ, dist_m=dist, origin_x_m=geo.origin_x_m + x0 * res,
-                   origin_y_m=geo.origin_y_m + y0 * res, resolution_m=res)
+                   origin_y_m=geo.origin_y_m + y0 * res, resolution_m=res, cost=cost)
+
+    def distance_at(self, x_m: float, y_m: float) -> float:
+        """The distance transform at the cell holding the point (FAR_M beyond the window)."""
+        ix = int(math.floor((x_m - self.origin_x_m) / self.resolution_m))
+        iy = int(math.floor((y_m - self.origin_y_m) / self.resolution_m))
+        h, w = self.dist_m.shape
+        return float(self.dist_m[iy, ix]) if 0 <= iy < h and 0 <= ix < w else FAR_M
 
     def circle_clear(self, x_m: float, y_m: float, radius_m: float) -> bool:
         """True if no occupied square comes within ``radius_m`` of the point (exact point-to-square distance)."""
@@ -125,10 +143,11 @@ def _pose_hits(occ, nxt, ox, oy, res, px, py, c, s, a, b):  # pragma: no cover -
 
 
 @numba.njit(cache=True, nogil=True)
-def first_collisions(xs, ys, yaws, occ, nxt, dist_m, ox, oy, res, a, b, first_hit,
-                     pose_dist):  # pragma: no cover - compiled
-    """For each rollout k: ``first_hit[k]`` = index of its first colliding pose (-1 if none) and
-    ``pose_dist[k, t]`` = the obstacle distance at pose t's centre (cell lookup; 0 from the first collision on)."""
+def first_collisions(xs, ys, yaws, occ, nxt, dist_m, cost, ox, oy, res, a, b, first_hit, pose_dist,
+                     pose_cost):  # pragma: no cover - compiled
+    """For each rollout k: ``first_hit[k]`` = index of its first colliding pose (-1 if none),
+    ``pose_dist[k, t]`` = the obstacle distance at pose t's centre (cell lookup; 0 from the first collision on) and
+    ``pose_cost[k, t]`` = the planner cost byte there (255 from the first collision on)."""
     k_n, t_n = xs.shape
     hh, ww = occ.shape
     half_diag = res * math.sqrt(0.5)
@@ -138,6 +157,7 @@ def first_collisions(xs, ys, yaws, occ, nxt, dist_m, ox, oy, res, a, b, first_hi
         first_hit[k] = -1
         for t in range(t_n):
             pose_dist[k, t] = 0.0
+            pose_cost[k, t] = UNKNOWN_COST
             px = xs[k, t]
             py = ys[k, t]
             ix = int(math.floor((px - ox) / res))
@@ -147,25 +167,80 @@ def first_collisions(xs, ys, yaws, occ, nxt, dist_m, ox, oy, res, a, b, first_hi
                 break
             d = dist_m[iy, ix]
             pose_dist[k, t] = d
+            pose_cost[k, t] = cost[iy, ix]
             if d > far:
                 continue
             if d < near or _pose_hits(occ, nxt, ox, oy, res, px, py, math.cos(yaws[k, t]), math.sin(yaws[k, t]),
                                       a, b):
                 first_hit[k] = t
                 pose_dist[k, t] = 0.0
+                pose_cost[k, t] = UNKNOWN_COST
                 break
+        if first_hit[k] >= 0:
+            for t in range(first_hit[k] + 1, t_n):
+                pose_dist[k, t] = 0.0
+                pose_cost[k, t] = UNKNOWN_COST
+
+
+@dataclass(frozen=True)
+class RolloutScan:
+    first_hit: np.ndarray     # (K,) int64: index of the first colliding pose, -1 if none
+    dist_m: np.ndarray        # (K, T) float64: centre-to-nearest-obstacle distance (0 from the first hit on)
+    cost: np.ndarray          # (K, T) uint8: planner cost under the centre (255 from the first hit on)
+
+
+def scan_rollouts(window: ObstacleWindow, xs: np.ndarray, ys: np.ndarray, yaws: np.ndarray, half_length_m: float,
+                  half_width_m: float) -> RolloutScan:
+    """The exact collision pass over rollouts shaped (K, T), with the per-pose distance and cost lookups."""
+    k = xs.shape[0]
+    first_hit = np.empty(k, dtype=np.int64)
+    pose_dist = np.empty(xs.shape, dtype=np.float64)
+    pose_cost = np.empty(xs.shape, dtype=np.uint8)
+    first_collisions(np.ascontiguousarray(xs), np.ascontiguousarray(ys), np.ascontiguousarray(yaws), window.occ,
+                     window.next_occ, window.dist_m, window.cost, window.origin_x_m, window.origin_y_m,
+                     window.resolution_m, half_length_m, half_width_m, first_hit, pose_dist, pose_cost)
+    return RolloutScan(first_hit, pose_dist, pose_cost)
 
 
 def check_rollouts(window: ObstacleWindow, xs: np.ndarray, ys: np.ndarray, yaws: np.ndarray, half_length_m: float,
                    half_width_m: float) -> tuple[np.ndarray, np.ndarray]:
     """(first_hit (K,) int64, per-pose centre obstacle distance (K, T) float64) for rollouts shaped (K, T)."""
-    k = xs.shape[0]
-    first_hit = np.empty(k, dtype=np.int64)
-    pose_dist = np.zeros(xs.shape, dtype=np.float64)
-    first_collisions(np.ascontiguousarray(xs), np.ascontiguousarray(ys), np.ascontiguousarray(yaws), window.occ,
-                     window.next_occ, window.dist_m, window.origin_x_m, window.origin_y_m, window.resolution_m, half_length_m,
-                     half_width_m, first_hit, pose_dist)
-    return first_hit, pose_dist
+    scan = scan_rollouts(window, xs, ys, yaws, half_length_m, half_width_m)
+    return scan.first_hit, scan.dist_m
+
+
+@numba.njit(cache=True, nogil=True)
+def _count_hits(xs, ys, yaws, rows, occ, nxt, ox, oy, res, a, b, out):  # pragma: no cover - compiled
+    for j in range(rows.shape[0]):
+        k = rows[j]
+        n = 0
+        for t in range(xs.shape[1]):
+            if _pose_hits(occ, nxt, ox, oy, res, xs[k, t], ys[k, t], math.cos(yaws[k, t]), math.sin(yaws[k, t]),
+                          a, b):
+                n += 1
+        out[j] = n
+
+
+def count_hits(window: ObstacleWindow, xs: np.ndarray, ys: np.ndarray, yaws: np.ndarray, rows: np.ndarray,
+               half_length_m: float, half_width_m: float) -> np.ndarray:
+    """For the rollouts ``rows``: how many of their poses touch an obstacle at these half-extents (every pose is
+    tested, no early exit). (len(rows),) int64."""
+    rows = np.ascontiguousarray(rows, dtype=np.int64)
+    out = np.zeros(len(rows), dtype=np.int64)
+    _count_hits(np.ascontiguousarray(xs), np.ascontiguousarray(ys), np.ascontiguousarray(yaws), rows, window.occ,
+                window.next_occ, window.origin_x_m, window.origin_y_m, window.resolution_m, half_length_m,
+                half_width_m, out)
+    return out
+
+
+def clear_padding(window: ObstacleWindow, x_m: float, y_m: float, yaw_rad: float, half_length_m: float,
+                  half_width_m: float, levels_m: tuple[float, ...]) -> float | None:
+    """The first of ``levels_m`` (tried in the order given, largest first) at which the rectangle, padded by that
+    much on every side (negative shrinks it), touches nothing at this pose; None if it touches at every level."""
+    for pad in levels_m:
+        if not pose_collides(window, x_m, y_m, yaw_rad, half_length_m + pad, half_width_m + pad):
+            return float(pad)
+    return None
 
 
 def pose_collides(window: ObstacleWindow, x_m: float, y_m: float, yaw_rad: float, half_length_m: float,
@@ -188,4 +263,5 @@ def warm_up() -> None:
                             resolution_m=0.05)
     xs = np.full((1, 1), 0.2)
     check_rollouts(window, xs, xs, xs, 0.05, 0.05)
+    count_hits(window, xs, xs, xs, np.zeros(1, np.int64), 0.05, 0.05)
     pose_collides(window, 0.2, 0.2, 0.0, 0.05, 0.05)

@@ -6,6 +6,7 @@ trajectory. A veto carries the critic's name, so a rejected trajectory always sa
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -39,6 +40,9 @@ class CriticContext:
     local_path: LocalPath
     robot: RobotGeometry
     now_s: float
+    pose_cost: np.ndarray | None = None      # (K, T) uint8 planner cost under each pose's centre (255 after a hit)
+    padding_hits: np.ndarray | None = None   # (K,) poses inside the nominal padding; None when the start is clear
+    start_dist_m: float = math.inf           # centre-to-nearest-obstacle distance at the current pose
 
 
 @dataclass(frozen=True)

@@ -1,17 +1,28 @@
 """Forward preference: drive forwards, at the speed the situation wants.
 
-The wanted speed is ``max_v`` until the goal is within ``slowdown_radius_m`` (path length), then falls in
-proportion to the remaining distance. A forward trajectory costs its speed error over ``max_v``; a reversing one
-costs that plus ``reverse_penalty`` (the Scout-Mini has no rear sensing beyond the lidar, so reversing is a last
-resort, not forbidden).
+The wanted speed is ``max_v`` regulated down (as nav2's Regulated Pure Pursuit does) by three things, the lowest
+winning:
+- the goal: within ``slowdown_radius_m`` (path length) it falls in proportion to the remaining distance;
+- the turn ahead: the largest heading change between the robot and the path over the next ``turn_lookahead_m``,
+  falling linearly to ``min_speed_fraction`` at ``turn_slowdown_rad``. DWA's window changes omega by only
+  alpha * dt per cycle, so a robot that reaches a corner at full speed cannot turn inside the planner's corridor
+  and its padded footprint ends up against the wall;
+- the clearance now: centre-to-obstacle distance minus the inscribed radius, falling linearly to
+  ``min_speed_fraction`` at zero clearance from ``clearance_slowdown_m``.
+A forward trajectory costs its speed error over ``max_v``; a reversing one costs ``reverse_penalty`` plus its
+speed error against the wanted speed capped at ``max_reverse`` (the Scout-Mini has no rear sensing beyond the
+lidar, so reversing is a last resort, not forbidden; measuring a reversing speed against the forward one, as this
+critic first did, charged backing out of a dead end twice and the robot crept on into it instead).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from ...config import positive
+from ...frames import wrap_angle
 from .base import CriticContext, CriticResult
 
 
@@ -19,12 +30,20 @@ from .base import CriticContext, CriticResult
 class ForwardPreferenceConfig:
     scale: float = 0.4
     slowdown_radius_m: float = 0.8
-    reverse_penalty: float = 1.0
+    reverse_penalty: float = 0.5         # less and DWA reverses round corners; more and it creeps nose-first
+    turn_lookahead_m: float = 1.0        # how far along the path a turn slows the robot (0 = off)
+    turn_slowdown_rad: float = 1.57      # heading change ahead at which the wanted speed is at its floor
+    clearance_slowdown_m: float = 0.25   # clearance below which the wanted speed falls (0 = off)
+    min_speed_fraction: float = 0.4      # floor of the turn and clearance regulation, times max_v: 0.4 m/s
+                                         # turns on a 0.27 m radius at 1.5 rad/s
 
     def __post_init__(self) -> None:
         positive("slowdown_radius_m", self.slowdown_radius_m)
-        if self.scale < 0 or self.reverse_penalty < 0:
-            raise ValueError("scale and reverse_penalty must be >= 0")
+        positive("turn_slowdown_rad", self.turn_slowdown_rad)
+        if min(self.scale, self.reverse_penalty, self.clearance_slowdown_m, self.turn_lookahead_m) < 0:
+            raise ValueError("scale, reverse_penalty, clearance_slowdown_m and turn_lookahead_m must be >= 0")
+        if not 0.0 < self.min_speed_fraction <= 1.0:
+            raise ValueError(f"min_speed_fraction must be in (0, 1] (got {self.min_speed_fraction})")
 
 
 class ForwardPreferenceCritic:
@@ -35,15 +54,27 @@ class ForwardPreferenceCritic:
         self.scale = config.scale
 
     def wanted_speed(self, ctx: CriticContext) -> float:
+        c = self.config
         remaining = ctx.local_path.remaining_m + ctx.local_path.offset_m
-        return ctx.robot.max_v_mps * min(1.0, remaining / self.config.slowdown_radius_m)
+        factor = min(1.0, remaining / c.slowdown_radius_m)
+        n_turn = int(math.ceil(c.turn_lookahead_m / ctx.local_path.spacing_m)) + 1 if c.turn_lookahead_m > 0 else 0
+        headings = ctx.local_path.headings[:n_turn]
+        if len(headings):
+            turn = float(np.abs(wrap_angle(headings - ctx.pose.yaw_rad)).max())
+            factor = min(factor, 1.0 - (1.0 - c.min_speed_fraction) * min(1.0, turn / c.turn_slowdown_rad))
+        if c.clearance_slowdown_m > 0 and math.isfinite(ctx.start_dist_m):
+            clearance = ctx.start_dist_m - ctx.robot.inscribed_radius_m
+            factor = min(factor, 1.0 - (1.0 - c.min_speed_fraction) * min(1.0, max(0.0, 1.0 - clearance
+                                                                                      / c.clearance_slowdown_m)))
+        return ctx.robot.max_v_mps * factor
 
     def evaluate(self, ctx: CriticContext) -> CriticResult:
         v = ctx.rollouts.v_mps
         max_v = ctx.robot.max_v_mps
-        cost = np.abs(v - self.wanted_speed(ctx)) / max_v
-        cost = np.where(v < 0.0, cost + self.config.reverse_penalty, cost)
-        return CriticResult(cost)
+        wanted = self.wanted_speed(ctx)
+        forward = np.abs(v - wanted) / max_v
+        reverse = self.config.reverse_penalty + np.abs(-v - min(wanted, ctx.robot.max_reverse_mps)) / max_v
+        return CriticResult(np.where(v < 0.0, reverse, forward))
 
     def observe(self, chosen_v_mps, chosen_omega_radps, pose, now_s) -> None:
         pass

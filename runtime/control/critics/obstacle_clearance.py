@@ -4,7 +4,10 @@ Clearance of a pose is its centre-to-obstacle distance minus the footprint's ins
 direction-blind margin. Collisions themselves are the footprint check's job (exact rectangle); this critic only
 grades the legal ones. A pose costs 1 at zero clearance, falling linearly to 0 at ``comfort_m``; a trajectory costs
 the mean over its poses. The mean, not the minimum: with the minimum, a robot standing before a doorway scores
-better stopped (its clearance now) than creeping through (the doorway's), and DWA stalls there.
+better stopped (its clearance now) than creeping through (the doorway's), and DWA stalls there. For the same
+reason the scale is small (a tie-breaker, as nav2 DWB's BaseObstacle critic is): from rest the window allows only
+a few cm/s, so progress can buy little, and a stronger clearance term kept the robot standing, aligned with its
+path, in front of a narrowing it had to drive through (closed-loop runs, 2025-12).
 """
 from __future__ import annotations
 
@@ -18,7 +21,7 @@ from .base import CriticContext, CriticResult
 
 @dataclass(frozen=True)
 class ObstacleClearanceConfig:
-    scale: float = 0.5
+    scale: float = 0.1
     comfort_m: float = 0.30          # clearance beyond which a trajectory is not penalised
 
     def __post_init__(self) -> None:

@@ -1,0 +1,156 @@
+"""Acceleration-aware rollouts: ramp from the measured velocity to a target at the robot's limits, then hold.
+
+Why not constant-velocity arcs over the one-period window (the textbook DWA): from rest that window is a few cm/s
+and ±0.15 rad/s wide, so every candidate creeps, and the critics cannot see that turning hard is possible at all;
+a robot facing a wall stub in a doorway (where it may not rotate in place) chose to creep straight at it, forever
+(closed-loop runs on the HouseExpo dev maps). Here a candidate is a *target* (v, omega) anywhere the limits reach
+within ``target_window_s``; its rollout is what the robot actually does when commanded towards it: v and omega move
+towards the target exactly as the base's command gate ramps them (``drivers/scout/command_gate.py``: ``accel``
+when speeding up away from zero, ``decel`` towards zero, a sign change stops at zero first), then hold. The
+command sent is the first control period's velocity along that ramp (inside the one-period window), so the gate
+has nothing to change and the checked trajectory is the one driven; the next cycle re-plans from the new state.
+
+Poses are integrated in one numba pass: during a ramp, sub-steps of at most ``MAX_SUBSTEP_S`` with the mean
+velocities (midpoint rule; rotations by the small-angle series, so no trig in the loop); once both velocities
+have reached the target, exact constant-arc steps between the (evenly spaced) sample times, by a rotation
+computed once per rollout.
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from ..messages import Pose2D
+from ..robot import RobotGeometry
+from .critics.base import Rollouts
+
+MAX_SUBSTEP_S = 0.035      # |omega| <= 1.5 rad/s: <= 0.053 rad per sub-step, series error ~3e-11; ~0.1 mm over a ramp
+
+
+def ramp_velocity(current: float, target: float, dt_s: float, accel: float, decel: float) -> float:
+    """One ``dt_s`` of the command gate's ramp from ``current`` towards ``target`` (the same rule, in Python)."""
+    return float(_ramp(current, target, dt_s, accel, decel))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _ramp(cur, target, h, accel, decel):  # pragma: no cover - compiled
+    if cur * target >= 0.0 and abs(target) > abs(cur):
+        step, goal = accel * h, target
+    else:
+        step, goal = decel * h, (0.0 if cur * target < 0.0 else target)
+    d = goal - cur
+    if abs(d) <= step:
+        return goal                                # exactly: "reached" is an equality test below
+    return cur + step if d > 0.0 else cur - step
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _ramp_mean(cur, target, h, accel, decel):  # pragma: no cover - compiled
+    """(value after ``h``, its exact mean over ``h``) of the continuous ramp: towards zero at ``decel`` first
+    when the sign changes, then away from zero at ``accel``, then holding the target. The kinks inside the step
+    are integrated exactly (the mean of the end points would misplace a ramp that ends inside it)."""
+    left = h
+    area = 0.0
+    for _ in range(3):                              # at most: to zero, to the target, hold
+        if left <= 0.0 or cur == target:
+            break
+        if cur * target >= 0.0 and abs(target) > abs(cur):
+            rate, goal = accel, target
+        else:
+            rate, goal = decel, (0.0 if cur * target < 0.0 else target)
+        d = goal - cur
+        if abs(d) >= rate * left:
+            nxt = cur + rate * left if d > 0.0 else cur - rate * left
+            area += 0.5 * (cur + nxt) * left
+            return nxt, area / h
+        dt = abs(d) / rate
+        area += 0.5 * (cur + goal) * dt
+        left -= dt
+        cur = goal
+    area += cur * left
+    return cur, area / h
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _rot(a):  # pragma: no cover - compiled
+    """(cos a, sin a) for |a| <= ~0.05 by their series (error < 1e-12)."""
+    a2 = a * a
+    return 1.0 - a2 * (0.5 - a2 / 24.0), a * (1.0 - a2 * (1.0 / 6.0 - a2 / 120.0))
+
+
+@numba.njit(cache=True, nogil=True)
+def _ramped(x0, y0, yaw0, v0, w0, v, w, t, acc, dec, alpha, xs, ys, yaws):  # pragma: no cover - compiled
+    k_n, t_n = xs.shape
+    c0, s0 = math.cos(yaw0), math.sin(yaw0)
+    for k in range(k_n):
+        x, y, th, c, s = x0, y0, yaw0, c0, s0
+        cv, cw = v0, w0
+        tprev = 0.0
+        hold_dt = -1.0
+        half = chord = ch = sh = ca = sa = 0.0
+        for j in range(t_n):
+            dt = t[j] - tprev
+            tprev = t[j]
+            if cv == v[k] and cw == w[k]:          # holding: one exact arc step, rotations precomputed
+                if dt != hold_dt:
+                    hold_dt = dt
+                    half = 0.5 * cw * dt
+                    chord = cv * dt * (math.sin(half) / half if abs(half) > 1e-4 else 1.0 - half * half / 6.0)
+                    ch, sh = math.cos(half), math.sin(half)
+                    ca, sa = math.cos(2.0 * half), math.sin(2.0 * half)
+                x += chord * (c * ch - s * sh)
+                y += chord * (s * ch + c * sh)
+                c, s = c * ca - s * sa, s * ca + c * sa
+                th += 2.0 * half
+            else:
+                n = int(math.ceil(dt / MAX_SUBSTEP_S))
+                h = dt / n
+                for _ in range(n):
+                    nv, vm = _ramp_mean(cv, v[k], h, acc, dec)
+                    nw, wm = _ramp_mean(cw, w[k], h, alpha, alpha)
+                    half = 0.5 * wm * h
+                    ch, sh = _rot(half)
+                    chord = vm * h * (1.0 - half * half / 6.0)
+                    x += chord * (c * ch - s * sh)
+                    y += chord * (s * ch + c * sh)
+                    ca, sa = _rot(2.0 * half)
+                    c, s = c * ca - s * sa, s * ca + c * sa
+                    th += 2.0 * half
+                    cv, cw = nv, nw
+            xs[k, j] = x
+            ys[k, j] = y
+            yaws[k, j] = th
+
+
+class RampedTrajectoryGenerator:
+    """Rollouts for targets (v, omega) from the measured (v0, omega0), sampled so that no footprint point moves
+    more than ``spacing_m`` between samples (as TrajectoryGenerator does)."""
+
+    def __init__(self, robot: RobotGeometry, horizon_s: float, spacing_m: float) -> None:
+        self.robot = robot
+        self.horizon_s = horizon_s
+        self.spacing_m = spacing_m
+
+    def n_samples(self, v: np.ndarray, w: np.ndarray, v0: float, w0: float) -> int:
+        speed = np.maximum(np.abs(v), abs(v0)) + np.maximum(np.abs(w), abs(w0)) * self.robot.circumscribed_radius_m
+        return max(2, int(math.ceil(self.horizon_s * float(np.max(speed, initial=0.0)) / self.spacing_m)))
+
+    def rollouts(self, pose: Pose2D, velocity: tuple[float, float], v: np.ndarray, w: np.ndarray) -> Rollouts:
+        v0, w0 = float(velocity[0]), float(velocity[1])
+        n = self.n_samples(v, w, v0, w0)
+        t = np.linspace(self.horizon_s / n, self.horizon_s, n)
+        v = np.ascontiguousarray(v, dtype=np.float64)
+        w = np.ascontiguousarray(w, dtype=np.float64)
+        x, y, yaw = (np.empty((len(v), n)) for _ in range(3))
+        r = self.robot
+        _ramped(float(pose.x_m), float(pose.y_m), float(pose.yaw_rad), v0, w0, v, w, t, r.max_accel_mps2,
+                r.max_decel_mps2, r.max_alpha_radps2, x, y, yaw)
+        return Rollouts(v_mps=v, omega_radps=w, t_s=t, x_m=x, y_m=y, yaw_rad=yaw)
+
+    def first_command(self, velocity: tuple[float, float], v: float, w: float, dt_s: float) -> tuple[float, float]:
+        """The velocity after one control period of the ramp towards (v, w): what to send now."""
+        r = self.robot
+        return (ramp_velocity(velocity[0], v, dt_s, r.max_accel_mps2, r.max_decel_mps2),
+                ramp_velocity(velocity[1], w, dt_s, r.max_alpha_radps2, r.max_alpha_radps2))

@@ -1,0 +1,136 @@
+"""Recovery motions: chosen clear over their own length, never deeper into the padding, abandoned on contact."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from runtime.control.recovery import Recovery, RecoveryConfig
+from runtime.mapping.layers import snapshot_from_tri
+from runtime.mapping.snapshot import FREE, OCCUPIED, GridGeometry, MapSnapshot
+from runtime.messages import Pose2D
+from runtime.robot import RobotGeometry
+
+RES = 0.05
+ROBOT = RobotGeometry()
+A, B = 0.5 * ROBOT.length_m, 0.5 * ROBOT.width_m
+
+
+def snap(tri: np.ndarray, res: float = RES) -> MapSnapshot:
+    return snapshot_from_tri(tri, GridGeometry(res, 0.0, 0.0, *tri.shape), (0.0, 0.0), 0.0)
+
+
+def touches(tri, x, y, yaw, res=RES, pad=0.0) -> bool:
+    a, b = A + pad, B + pad
+    u, v = np.meshgrid(np.linspace(-a, a, int(2 * a / 0.005) + 1), np.linspace(-b, b, int(2 * b / 0.005) + 1))
+    c, s = math.cos(yaw), math.sin(yaw)
+    ix = np.floor((x + c * u - s * v) / res).astype(int)
+    iy = np.floor((y + s * u + c * v) / res).astype(int)
+    ok = (ix >= 0) & (iy >= 0) & (ix < tri.shape[1]) & (iy < tri.shape[0])
+    return bool((tri[iy[ok], ix[ok]] == OCCUPIED).any())
+
+
+def arc(pose: Pose2D, v: float, w: float, t: float, dt: float = 0.005) -> list[tuple[float, float, float]]:
+    x, y, yaw, out = pose.x_m, pose.y_m, pose.yaw_rad, []
+    for _ in range(int(t / dt)):
+        x += v * dt * math.cos(yaw + 0.5 * w * dt)
+        y += v * dt * math.sin(yaw + 0.5 * w * dt)
+        yaw += w * dt
+        out.append((x, y, yaw))
+    return out
+
+
+def nosed_at_wall() -> tuple[np.ndarray, Pose2D]:
+    """Facing a wall 1 cm beyond the bumper (inside the 2 cm padding), a wall 4 cm off its right side."""
+    tri = np.full((80, 80), FREE, np.uint8)
+    tri[:, 60:] = OCCUPIED                                  # wall face at x = 3.0
+    tri[:28, :] = OCCUPIED                                  # wall face at y = 1.4
+    pose = Pose2D(0.0, 3.0 - A - 0.01, 1.4 + B + 0.04, 0.0)
+    return tri, pose
+
+
+def test_nosed_at_a_wall_it_backs_away_and_the_motion_is_clear():
+    tri, pose = nosed_at_wall()
+    assert not touches(tri, pose.x_m, pose.y_m, 0.0) and touches(tri, pose.x_m, pose.y_m, 0.0, pad=0.02)
+    rec = Recovery()
+    motion = rec.choose(snap(tri), pose, 5.0)
+    assert motion is not None and motion.v_mps < 0.0 and motion.clearance_gain_m >= 0.025   # 1 cm -> >= 3.5 cm
+    assert rec.active is motion and motion.started_s == 5.0
+    # independent sweep, with the stop margin: never touching the true rectangle
+    path = arc(pose, motion.v_mps, motion.omega_radps, motion.duration_s + 0.05 / abs(motion.v_mps))
+    assert not any(touches(tri, *p) for p in path[::4])
+
+
+def test_toward_the_path_breaks_ties_in_open_space():
+    tri = np.full((80, 80), FREE, np.uint8)
+    pose = Pose2D(0.0, 2.0, 2.0, 0.0)
+    rec = Recovery()
+    plain = rec.choose(snap(tri), pose, 0.0)
+    assert plain.name == rec.candidates()[0][0]             # nothing to gain anywhere: the first candidate
+    behind = rec.choose(snap(tri), pose, 0.0, toward_xy=(0.5, 2.6))
+    assert behind.heading_gain_rad > 0.3 and behind.omega_radps > 0     # turns left, towards the point behind
+
+
+def test_spin_needs_the_circumscribed_circle_clear():
+    tri = np.full((80, 80), FREE, np.uint8)
+    x, y = 2.025, 2.025
+    tri[int((y + 0.36) / RES), int((x + 0.22) / RES)] = OCCUPIED   # in the circle, clear of the rectangle
+    rec = Recovery(config=RecoveryConfig(distances_m=(0.25,), arc_radps=(0.4,)))
+    m = rec.choose(snap(tri), Pose2D(0.0, x, y, 0.0), 0.0, toward_xy=(0.5, 2.3))
+    assert m is not None and not m.name.startswith("spin")
+    assert rec._clear_end(*rec._window(snap(tri), Pose2D(0.0, x, y, 0.0)), Pose2D(0.0, x, y, 0.0), 0.0, 0.6,
+                          1.0) is None
+
+
+def test_boxed_in_there_is_no_motion():
+    res = 0.01
+    tri = np.full((300, 300), FREE, np.uint8)
+    tri[:, :117] = tri[:, 183:] = OCCUPIED
+    tri[:118, :] = tri[182:, :] = OCCUPIED
+    assert Recovery().choose(snap(tri, res), Pose2D(0.0, 1.5, 1.5, 0.0), 0.0) is None
+
+
+def test_start_deeper_than_the_escape_depth_has_no_motion():
+    tri = np.full((60, 60), FREE, np.uint8)
+    tri[30, 34] = OCCUPIED                                   # 0.2 m ahead of the centre: inside the rectangle
+    assert Recovery().choose(snap(tri), Pose2D(0.0, 1.5, 1.5, 0.0), 0.0) is None
+
+
+def test_step_runs_the_motion_to_its_end_and_stops_on_contact():
+    tri, pose = nosed_at_wall()
+    rec = Recovery()
+    motion = rec.choose(snap(tri), pose, 0.0)
+    poses = arc(pose, motion.v_mps, motion.omega_radps, motion.duration_s, dt=0.05)
+    commands = []
+    for k, p in enumerate(poses):
+        cmd = rec.step(snap(tri), Pose2D(0.05 * (k + 1), *p), 0.05 * (k + 1))
+        if cmd is None:
+            break
+        commands.append(cmd)
+    assert len(commands) >= len(poses) - 2 and all(c.v_mps == motion.v_mps for c in commands)
+    assert rec.step(snap(tri), Pose2D(9.0, *poses[-1]), 9.0) is None and rec.active is None
+    # again, but a wall appears right behind the robot half way: the motion stops at once
+    motion = rec.choose(snap(tri), pose, 0.0)
+    half = poses[len(poses) // 2]
+    blocked = tri.copy()
+    back_x = half[0] - A - 0.06
+    blocked[:, : int(back_x / RES) + 1] = OCCUPIED
+    assert rec.step(snap(blocked), Pose2D(1.0, *half), 1.0) is None and rec.active is None
+
+
+def test_a_stalled_motion_is_abandoned_after_its_time_slack():
+    tri, pose = nosed_at_wall()
+    rec = Recovery(config=RecoveryConfig(time_slack=2.0))
+    motion = rec.choose(snap(tri), pose, 0.0)
+    assert rec.step(snap(tri), pose, motion.duration_s) is not None            # not moving yet, still in time
+    assert rec.step(snap(tri), pose, 2.0 * motion.duration_s + 0.01) is None     # the base never moved
+
+
+def test_config_checks():
+    with pytest.raises(ValueError):
+        RecoveryConfig(distances_m=())
+    with pytest.raises(ValueError):
+        RecoveryConfig(arc_radps=(0.0,))
+    with pytest.raises(ValueError):
+        RecoveryConfig(speed_mps=0.0)
