@@ -12,13 +12,14 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from runtime.mapping.mapio import FREE, OCCUPIED, UNKNOWN, MapFile, save_map
+from runtime.frames import Transform2D
+from runtime.mapping.grid_io import place_in_frame, save_grid
+from runtime.mapping.mapio import FREE, OCCUPIED, MapFile
 from runtime.mapping.snapshot import GridGeometry
 
 
@@ -30,27 +31,10 @@ SUMMARY_KEYS = ("map", "explorer", "coverage", "observable_fraction", "path_leng
 
 def place_in_map(tri: np.ndarray, geometry: GridGeometry, start_pose: tuple[float, float, float],
                  truth: MapFile) -> np.ndarray:
-    """The odom grid ``tri`` (array[iy, ix], iy up) resampled onto the truth image (row 0 at the top).
-
-    odom's origin is the start pose in ``map``: p_odom = R(-theta) (p_map - start).
-    """
-    h, w = truth.height, truth.width
-    res = truth.resolution_m
-    cols = np.arange(w, dtype=np.float64)
-    rows = np.arange(h, dtype=np.float64)
-    x_map = truth.origin[0] + (cols[None, :] + 0.5) * res
-    y_map = truth.origin[1] + (h - rows[:, None] - 0.5) * res
-    sx, sy, st = start_pose
-    c, s = math.cos(st), math.sin(st)
-    dx, dy = x_map - sx, y_map - sy
-    x_odom = c * dx + s * dy
-    y_odom = -s * dx + c * dy
-    ix = np.floor((x_odom - geometry.origin_x_m) / geometry.resolution_m).astype(np.int64)
-    iy = np.floor((y_odom - geometry.origin_y_m) / geometry.resolution_m).astype(np.int64)
-    inside = (ix >= 0) & (ix < geometry.width) & (iy >= 0) & (iy < geometry.height)
-    out = np.full((h, w), UNKNOWN, dtype=np.uint8)
-    out[inside] = tri[iy[inside], ix[inside]]
-    return out
+    """The odom grid ``tri`` (array[iy, ix], iy up) resampled onto the truth image (row 0 at the top): odom's
+    origin is the start pose in ``map``."""
+    return place_in_frame(tri, geometry, Transform2D(*start_pose), truth.height, truth.width, truth.resolution_m,
+                          (truth.origin[0], truth.origin[1]))
 
 
 def coverage(map_png: np.ndarray, truth_free: np.ndarray) -> float:
@@ -114,10 +98,7 @@ def write_run(out_dir: Path, truth: MapFile, tri: np.ndarray, geometry: GridGeom
     summary["coverage"] = round(coverage(map_png, truth_free), 6)
     summary["false_free_fraction"] = round(false_free_fraction(map_png, truth_free), 6)
     summary["path_length_m"] = round(path_length(np.asarray(trajectory)[:, 1:3]), 3)
-    # the runtime's own map, in odom: image rows flipped to map_server's top-down order
-    origin = (geometry.origin_x_m, geometry.origin_y_m, 0.0)
-    save_map(out_dir / "map.yaml", np.ascontiguousarray(tri[::-1]), geometry.resolution_m, origin,
-             image_name="map_runtime.png", extra={"frame": "odom"})
+    save_grid(out_dir / "map.yaml", tri, geometry, image_name="map_runtime.png", extra={"frame": "odom"})
     cv2.imwrite(str(out_dir / "trajectory.png"), draw_trajectory(truth, map_png, np.asarray(trajectory)[:, 1:3]))
     summary = {**{k: summary[k] for k in SUMMARY_KEYS if k in summary},
                **{k: v for k, v in summary.items() if k not in SUMMARY_KEYS}}

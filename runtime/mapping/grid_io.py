@@ -16,10 +16,11 @@ from .mapio import UNKNOWN, MapFileError, load_map, save_map
 from .snapshot import GridGeometry
 
 
-def save_grid(yaml_path: str | Path, tri: np.ndarray, geometry: GridGeometry, extra: dict | None = None) -> Path:
+def save_grid(yaml_path: str | Path, tri: np.ndarray, geometry: GridGeometry, extra: dict | None = None,
+              image_name: str | None = None) -> Path:
     """Write an odom tri-state grid as map_server YAML + PNG (origin = the grid's lower-left corner, yaw 0)."""
     return save_map(yaml_path, np.ascontiguousarray(tri[::-1]), geometry.resolution_m,
-                    origin=(geometry.origin_x_m, geometry.origin_y_m, 0.0), extra=extra)
+                    origin=(geometry.origin_x_m, geometry.origin_y_m, 0.0), image_name=image_name, extra=extra)
 
 
 def load_grid(yaml_path: str | Path) -> tuple[np.ndarray, GridGeometry]:
