@@ -277,7 +277,7 @@ def test_dual_mode_pairs_last_and_strongest_blocks():
 
 def test_tilted_mount_sees_the_same_walls(room):
     """A pitched sensor takes the general (per-beam, 3-D) path; its points must still land on the room."""
-    mount = MountConfig(z_m=0.4, pitch_rad=math.radians(5.0), yaw_rad=0.3)
+    mount = MountConfig(z_m=0.4, pitch_deg=5.0, yaw_deg=math.degrees(0.3))
     sim = sensor(room, mount=mount, range=RangeModel(noise_std_m=0.0))
     batch = sim.generate(76, POSE)
     pts, _ = peer_decode(batch.payloads(), batch.send_s)
@@ -337,7 +337,7 @@ def test_shared_wedge_casting_equals_casting_every_beam(max_range_m):
     world = World.from_yaml(Path(__file__).resolve().parents[1] / "drivers/sim/maps/dm_train_img_1605_c10.yaml")
     rm = RangeModel(max_range_m=max_range_m, noise_std_m=0.0)
     fast = sensor(world, range=rm).generate(151, world.start)
-    exact = sensor(world, range=rm, mount=MountConfig(pitch_rad=1e-12)).generate(151, world.start)
+    exact = sensor(world, range=rm, mount=MountConfig(pitch_deg=1e-10)).generate(151, world.start)
     np.testing.assert_array_equal(fast.surface, exact.surface)
     np.testing.assert_array_equal(fast.data, exact.data)
     assert (fast.surface == SURFACE_WALL).mean() > 0.5

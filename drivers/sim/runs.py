@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -56,10 +55,7 @@ def check_explorer(name: str) -> None:
 def consistent(settings: Settings, sim: SimSensorConfig, sensor: str) -> tuple[Settings, SimSensorConfig]:
     """The robot's configured lidar must be the simulated one: same mount, same effective range."""
     sim = dataclasses.replace(sim, sensor=sensor)
-    m = sim.mount
-    lidar = dataclasses.replace(settings.lidar, mount=dataclasses.replace(
-        settings.lidar.mount, x_m=m.x_m, y_m=m.y_m, z_m=m.z_m, roll_deg=math.degrees(m.roll_rad),
-        pitch_deg=math.degrees(m.pitch_rad), yaw_deg=math.degrees(m.yaw_rad)))
+    lidar = dataclasses.replace(settings.lidar, mount=sim.mount)
     projection = dataclasses.replace(settings.mapping.projection, max_range_m=sim.range.max_range_m)
     mapping = dataclasses.replace(settings.mapping, projection=projection)
     return dataclasses.replace(settings, lidar=lidar, mapping=mapping), sim

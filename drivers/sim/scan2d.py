@@ -41,7 +41,7 @@ class SimScan2d:
         self.angles_rad = -math.pi + (np.arange(n) + 0.5) * self.bin_width_rad
         mount = config.mount
         # The sweep passes each bin's direction at this fraction of the revolution (clockwise from the start).
-        start = mount.yaw_rad - math.radians(self.cfg.start_azimuth_deg)
+        start = math.radians(mount.yaw_deg - self.cfg.start_azimuth_deg)
         self._sweep_fraction = ((start - self.angles_rad) % (2.0 * math.pi)) / (2.0 * math.pi)
         self._offset = (mount.x_m, mount.y_m)
         self._centred = mount.x_m == 0.0 and mount.y_m == 0.0

@@ -9,30 +9,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from runtime.frames import Transform3D
+from drivers.vlp16.config import MountConfig   # one mount pose for the robot's lidar and the simulated one
 
 from .raycast import RangeModel
 
 __all__ = ["MountConfig", "RangeModel", "Scan2dConfig", "SimSensorConfig", "Vlp16SimConfig", "WorldConfig"]
-
-
-@dataclass(frozen=True)
-class MountConfig:
-    """Pose of the lidar frame (the VLP-16's optical origin, 37.7 mm above its base) in ``base_link`` (robot centre
-    on the floor). The design brief puts the sensor about 0.4 m above the floor, on the robot's centre."""
-    x_m: float = 0.0
-    y_m: float = 0.0
-    z_m: float = 0.4
-    roll_rad: float = 0.0
-    pitch_rad: float = 0.0
-    yaw_rad: float = 0.0
-
-    def __post_init__(self) -> None:
-        if not self.z_m > 0:
-            raise ValueError(f"z_m must be > 0: the sensor stands above the floor (got {self.z_m})")
-
-    def transform(self) -> Transform3D:
-        return Transform3D(self.x_m, self.y_m, self.z_m, self.roll_rad, self.pitch_rad, self.yaw_rad)
 
 
 @dataclass(frozen=True)
@@ -110,6 +91,8 @@ class SimSensorConfig:
     def __post_init__(self) -> None:
         if not self.range.max_range_m <= 130.0:      # 65535 * 2 mm is the distance field's ceiling
             raise ValueError(f"range.max_range_m must be <= 130 m (got {self.range.max_range_m})")
+        if not self.mount.z_m > 0:
+            raise ValueError(f"mount.z_m must be > 0: the sensor stands above the floor (got {self.mount.z_m})")
         if not self.mount.z_m < self.world.wall_height_m:
             raise ValueError(f"mount.z_m ({self.mount.z_m}) must be below world.wall_height_m "
                              f"({self.world.wall_height_m}): beams from above the walls are not modelled")

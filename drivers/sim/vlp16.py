@@ -100,7 +100,7 @@ class SimVlp16:
         self._cos_el = np.cos(np.radians(ELEVATION_DEG))
         self._sin_el = np.sin(np.radians(ELEVATION_DEG))
         self._reach_m = self.range_model.max_range_m + 6.0 * self.range_model.noise_std_m
-        self._level = config.mount.roll_rad == 0.0 and config.mount.pitch_rad == 0.0
+        self._level = config.mount.roll_deg == 0.0 and config.mount.pitch_deg == 0.0
         self._level_constants()
         self._laser_step_rad = np.radians(self.deg_per_s * LASER_FIRING_S * np.arange(LASERS))
         self.next_packet = 0
@@ -197,7 +197,7 @@ class SimVlp16:
         cy, sy = np.cos(yaw), np.sin(yaw)
         ox = pose[..., 0] + cy * mount.x_m - sy * mount.y_m
         oy = pose[..., 1] + sy * mount.x_m + cy * mount.y_m
-        heading = (yaw + mount.yaw_rad + extra_heading_rad)[..., None] - azimuth_rad
+        heading = (yaw + math.radians(mount.yaw_deg) + extra_heading_rad)[..., None] - azimuth_rad
         shape = azimuth_rad.shape
         out_range = np.empty(shape, dtype=np.float64)
         out_surface = np.empty(shape, dtype=np.uint8)
