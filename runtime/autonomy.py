@@ -153,7 +153,7 @@ class Autonomy:
             self._finish_goal("failed", now)
             return
         self._recoveries_in_a_row += 1
-        motion = self.recovery.choose(self.snapshot, self.poses.latest, now, self._path_ahead())
+        motion = self.recovery.choose(self.snapshot, self.poses.latest, now, self._path_heading())
         if motion is None:
             self._event(now, "recovery_blocked", f"{why}; no recovery motion is clear", Severity.INFO)
             return
@@ -162,15 +162,20 @@ class Autonomy:
         self._event(now, "recovery", f"{motion.name} ({motion.clearance_gain_m:+.2f} m clearance, "
                     f"{motion.heading_gain_rad:+.2f} rad towards the path) after: {why}", Severity.INFO)
 
-    def _path_ahead(self, ahead_m: float = 0.6) -> tuple[float, float] | None:
-        """The path point ``ahead_m`` beyond the robot's nearest one (where a recovery should turn towards)."""
+    def _path_heading(self, ahead_m: float = 1.0) -> float | None:
+        """The path's direction from the robot's nearest point to the one ``ahead_m`` beyond it (the heading a
+        recovery should turn towards); towards the goal when there is no path."""
         pose = self.poses.latest
-        if self.path is None or pose is None or len(self.path.xy_m) < 2:
-            return None if self.goal is None else (self.goal.x_m, self.goal.y_m)
+        if pose is None or self.goal is None:
+            return None
+        if self.path is None or len(self.path.xy_m) < 2:
+            return math.atan2(self.goal.y_m - pose.y_m, self.goal.x_m - pose.x_m)
         dense = resample(self.path.xy_m, 0.05)
         i0 = int(np.argmin(np.hypot(dense[:, 0] - pose.x_m, dense[:, 1] - pose.y_m)))
-        x, y = dense[min(i0 + int(ahead_m / 0.05), len(dense) - 1)]
-        return float(x), float(y)
+        i1 = min(i0 + int(ahead_m / 0.05), len(dense) - 1)
+        if i1 == i0:
+            return math.atan2(self.goal.y_m - pose.y_m, self.goal.x_m - pose.x_m)
+        return math.atan2(dense[i1, 1] - dense[i0, 1], dense[i1, 0] - dense[i0, 0])
 
     def take_events(self) -> list[Event]:
         out, self._events = self._events, []

@@ -111,3 +111,13 @@ def test_oscillation_forward_reverse_flip_and_time_reset():
     critic.observe(0.2, 0.0, p0, 1.3)
     critic.reset()
     assert critic.banned == (0, 0)
+
+
+def test_path_alignment_kernel_equals_the_numpy_reference():
+    rng = np.random.default_rng(4)
+    critic = PathAlignmentCritic()
+    for path in (((0.0, 0.0), (5.0, 0.0)), ((0.0, 0.0), (1.0, 0.5), (1.2, 2.0), (0.0, 3.0)), ((0.3, 0.1),)):
+        v = rng.uniform(-0.3, 1.0, 40)
+        w = rng.uniform(-1.5, 1.5, 40)
+        ctx = context(v, w, pose=Pose2D(0.0, 0.1, -0.1, rng.uniform(-3, 3)), path=path)
+        assert np.allclose(critic.evaluate(ctx).cost, critic.reference(ctx), rtol=1e-12, atol=1e-12)

@@ -68,8 +68,8 @@ def test_toward_the_path_breaks_ties_in_open_space():
     rec = Recovery()
     plain = rec.choose(snap(tri), pose, 0.0)
     assert plain.name == rec.candidates()[0][0]             # nothing to gain anywhere: the first candidate
-    behind = rec.choose(snap(tri), pose, 0.0, toward_xy=(0.5, 2.6))
-    assert behind.heading_gain_rad > 0.3 and behind.omega_radps > 0     # turns left, towards the point behind
+    behind = rec.choose(snap(tri), pose, 0.0, desired_yaw_rad=2.8)
+    assert behind.heading_gain_rad > 0.3 and behind.omega_radps > 0     # turns left, towards the path behind
 
 
 def test_spin_needs_the_circumscribed_circle_clear():
@@ -77,7 +77,7 @@ def test_spin_needs_the_circumscribed_circle_clear():
     x, y = 2.025, 2.025
     tri[int((y + 0.36) / RES), int((x + 0.22) / RES)] = OCCUPIED   # in the circle, clear of the rectangle
     rec = Recovery(config=RecoveryConfig(distances_m=(0.25,), arc_radps=(0.4,)))
-    m = rec.choose(snap(tri), Pose2D(0.0, x, y, 0.0), 0.0, toward_xy=(0.5, 2.3))
+    m = rec.choose(snap(tri), Pose2D(0.0, x, y, 0.0), 0.0, desired_yaw_rad=2.9)
     assert m is not None and not m.name.startswith("spin")
     assert rec._clear_end(*rec._window(snap(tri), Pose2D(0.0, x, y, 0.0)), Pose2D(0.0, x, y, 0.0), 0.0, 0.6,
                           1.0) is None

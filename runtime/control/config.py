@@ -21,8 +21,9 @@ class ControllerConfig:
     horizon_s: float = 1.5              # rollout length; at 1 m/s, 1.5 m of look-ahead for collisions
     target_window_s: float = 0.5        # targets are sampled over what the accel limits reach in this long;
                                         # each rollout ramps there at those limits (ramp.py)
-    v_samples: int = 11                 # across the target window, plus 0 and the current v when inside it
-    omega_samples: int = 21
+    v_samples: int = 9                  # across the target window, plus 0 and the current v when inside it;
+                                        # 9 x 15 drove the 15-map check as well as 11 x 21 at 0.7x the cost
+    omega_samples: int = 15
     sample_spacing_m: float = 0.0       # max footprint-corner travel between collision samples; 0 = map resolution
     footprint_padding_m: float = 0.02   # added to each side of the 0.612 x 0.580 m rectangle
     padding_step_m: float = 0.01        # the ladder of paddings tried at the current pose when it touches

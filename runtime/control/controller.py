@@ -32,12 +32,13 @@ from .critics import (CriticContext, ForwardPreferenceCritic, GoalDistanceCritic
                       ObstacleClearanceCritic, OscillationCritic, PaddingEscapeCritic, PathAlignmentCritic)
 from .dwa import Rollouts, VelocityWindow, sample_velocities, velocity_window
 from .footprint import ObstacleWindow, clear_padding, count_hits, scan_rollouts
-from .local_path import LocalPath
+from .local_path import LocalPath, resample
 from .ramp import RampedTrajectoryGenerator
 
 COLLISION = "collision"
 ROTATION_BLOCKED = "rotation_blocked"
 START_IN_COLLISION = "start_in_collision"
+WINDOW_MARGIN_M = 0.3       # the obstacle window reaches this much farther than a cycle needs, to be reused
 
 
 @dataclass(frozen=True)
@@ -63,7 +64,8 @@ class DwaDebug:
     v_mps: np.ndarray = field(default_factory=lambda: np.zeros(0))          # per candidate: target v
     omega_radps: np.ndarray = field(default_factory=lambda: np.zeros(0))    # ... and target omega
     total_cost: np.ndarray = field(default_factory=lambda: np.zeros(0))     # inf where vetoed
-    veto: tuple[str, ...] = ()                   # per candidate: "" if legal, else the first veto reason
+    veto_code: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int8))   # per candidate, into:
+    veto_names: tuple[str, ...] = ("",)          # code 0 = legal ("")
     veto_tally: dict[str, int] = field(default_factory=dict)
     critic_costs: dict[str, np.ndarray] = field(default_factory=dict)       # scaled, per critic
     chosen: int | None = None
@@ -74,16 +76,21 @@ class DwaDebug:
     padding_m: float | None = None               # the padding the rollouts were checked at (None: start collides)
 
     @property
+    def veto(self) -> tuple[str, ...]:
+        """Per candidate: "" if legal, else the first veto reason."""
+        return tuple(self.veto_names[c] for c in self.veto_code)
+
+    @property
     def n_candidates(self) -> int:
-        return len(self.veto)
+        return len(self.veto_code)
 
     @property
     def n_legal(self) -> int:
-        return sum(1 for r in self.veto if not r)
+        return int(np.count_nonzero(self.veto_code == 0))
 
     def why(self, i: int) -> str:
         """Why candidate i was rejected ("" if it was legal)."""
-        return self.veto[i]
+        return self.veto_names[self.veto_code[i]]
 
 
 def goal_reached(pose: Pose2D, goal: Goal | Path | tuple[float, float] | np.ndarray, tol_m: float) -> bool:
@@ -107,6 +114,9 @@ class DwaController:
                         PaddingEscapeCritic(config.padding_escape)]
         pad = config.footprint_padding_m
         self.padding_levels_m = config.padding_levels_m()
+        self.veto_names = ("", COLLISION, ROTATION_BLOCKED, START_IN_COLLISION) + tuple(c.name for c in self.critics)
+        self._dense: tuple[Path, np.ndarray] | None = None     # the resampled path, kept while it is the same
+        self._window: tuple | None = None                       # (snapshot, x, y, radius, ObstacleWindow)
         self.half_length_m = 0.5 * robot.length_m + pad       # nominal padded half-extents
         self.half_width_m = 0.5 * robot.width_m + pad
         self.rotation_radius_m = robot.circumscribed_radius_m + pad
@@ -138,35 +148,34 @@ class DwaController:
         rollouts = gen.rollouts(pose, (v0, w0), v, w)
         reach = (max(float(np.abs(v).max()), abs(v0)) * cfg.horizon_s + self.rotation_radius_m
                  + 2 * snapshot.geometry.resolution_m)
-        obstacles = ObstacleWindow.around(snapshot, pose.x_m, pose.y_m, reach, cfg.unknown_is_obstacle)
+        obstacles = self._obstacles(snapshot, pose, reach)
         a0, b0 = 0.5 * self.robot.length_m, 0.5 * self.robot.width_m
         pad = clear_padding(obstacles, pose.x_m, pose.y_m, pose.yaw_rad, a0, b0, self.padding_levels_m)
         scan = scan_rollouts(obstacles, rollouts.x_m, rollouts.y_m, rollouts.yaw_rad, a0 + (pad or 0.0),
                              b0 + (pad or 0.0))
-        veto = np.full(len(v), "", dtype=object)
-        veto[scan.first_hit >= 0] = COLLISION
+        veto = np.zeros(len(v), dtype=np.int8)           # codes into self.veto_names
+        veto[scan.first_hit >= 0] = 1
         if pad is None:
-            veto[:] = START_IN_COLLISION
+            veto[:] = 3
         else:
-            veto[self._rotation_blocked(obstacles, pose, (v0, w0), rollouts, pad, veto == "")] = ROTATION_BLOCKED
+            veto[self._rotation_blocked(obstacles, pose, (v0, w0), rollouts, pad, veto == 0)] = 2
 
-        ctx = self._context(snapshot, pose, (v0, w0), path, rollouts, scan, obstacles, pad, veto == "", now)
+        ctx = self._context(snapshot, pose, (v0, w0), path, rollouts, scan, obstacles, pad, veto == 0, now)
         total = np.zeros(len(v))
         scaled: dict[str, np.ndarray] = {}
-        for critic in self.critics:
+        for code, critic in enumerate(self.critics, start=4):
             result = critic.evaluate(ctx)
             scaled[critic.name] = critic.scale * result.cost
             total += scaled[critic.name]
             if result.veto is not None:
-                veto[(veto == "") & result.veto] = critic.name
-        legal = veto == ""
+                veto[(veto == 0) & result.veto] = code
+        legal = veto == 0
         total = np.where(legal, total, np.inf)
-        tally: dict[str, int] = {}
-        for reason in veto[~legal]:
-            tally[reason] = tally.get(reason, 0) + 1
+        counts = np.bincount(veto, minlength=len(self.veto_names))
+        tally = {self.veto_names[c]: int(n) for c, n in enumerate(counts) if c and n}
         common = dict(stamp_s=now, window=window, target_window=targets, v_mps=v, omega_radps=w, total_cost=total,
-                      veto=tuple(veto), veto_tally=tally, critic_costs=scaled, first_hit=scan.first_hit,
-                      padding_m=pad, t_s=rollouts.t_s)
+                      veto_code=veto, veto_names=self.veto_names, veto_tally=tally, critic_costs=scaled,
+                      first_hit=scan.first_hit, padding_m=pad, t_s=rollouts.t_s)
         if not legal.any():
             self._observe(0.0, 0.0, pose, now)
             failure = NoLegalTrajectory(stamp_s=now, candidates=len(v), tally=tally)
@@ -178,6 +187,21 @@ class DwaController:
         cmd = VelocityCommand(stamp_s=now, v_mps=cv, omega_radps=cw)
         return cmd, DwaDebug(status="ok", chosen=best, chosen_xy_m=xy, chosen_yaw_rad=rollouts.yaw_rad[best].copy(),
                              **common)
+
+    def _obstacles(self, snapshot: MapSnapshot, pose: Pose2D, reach_m: float) -> ObstacleWindow:
+        """The obstacle window around the robot, reused while the snapshot is the same and the robot has not
+        moved out of its margin (the map updates at 10 Hz, control runs at 20: the distance transform is built
+        about every other cycle). A larger window only adds obstacles farther away: the collision answers are
+        the same, the distance field is as exact or more."""
+        cached = self._window
+        if cached is not None:
+            snap, x, y, radius, window = cached
+            if snap is snapshot and math.hypot(pose.x_m - x, pose.y_m - y) + reach_m <= radius:
+                return window
+        radius = reach_m + WINDOW_MARGIN_M
+        window = ObstacleWindow.around(snapshot, pose.x_m, pose.y_m, radius, self.config.unknown_is_obstacle)
+        self._window = (snapshot, pose.x_m, pose.y_m, radius, window)
+        return window
 
     def _rotation_blocked(self, obstacles: ObstacleWindow, pose: Pose2D, velocity: tuple[float, float],
                           rollouts: Rollouts, pad: float, candidates: np.ndarray) -> np.ndarray:
@@ -196,7 +220,9 @@ class DwaController:
             out[in_place] = not obstacles.circle_clear(pose.x_m, pose.y_m, radius)
             return out
         j = min(int(np.searchsorted(rollouts.t_s, braking_s)), len(rollouts.t_s) - 1)
-        for k in np.flatnonzero(in_place):
+        rows = np.flatnonzero(in_place)
+        xs, ys = rollouts.x_m[rows, j], rollouts.y_m[rows, j]
+        for k in rows[~obstacles.far_from_obstacles(xs, ys, radius)]:      # the rest need the exact test
             out[k] = not obstacles.circle_clear(float(rollouts.x_m[k, j]), float(rollouts.y_m[k, j]), radius)
         return out
 
@@ -211,7 +237,9 @@ class DwaController:
             padding_hits = np.zeros(len(legal))
             padding_hits[rows] = count_hits(obstacles, rollouts.x_m, rollouts.y_m, rollouts.yaw_rad, rows,
                                             self.half_length_m, self.half_width_m)
-        local = LocalPath.of(path.xy_m, pose.x_m, pose.y_m, cfg.lookahead_m, cfg.path_spacing_m)
+        if self._dense is None or self._dense[0] is not path:
+            self._dense = (path, resample(path.xy_m, cfg.path_spacing_m))
+        local = LocalPath.from_dense(self._dense[1], pose.x_m, pose.y_m, cfg.lookahead_m, cfg.path_spacing_m)
         return CriticContext(rollouts=rollouts, pose=pose, velocity=velocity, obstacle_dist_m=scan.dist_m,
                              local_path=local, robot=self.robot, now_s=now, pose_cost=scan.cost,
                              padding_hits=padding_hits, start_dist_m=obstacles.distance_at(pose.x_m, pose.y_m))

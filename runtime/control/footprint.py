@@ -87,9 +87,22 @@ class ObstacleWindow:
         h, w = self.dist_m.shape
         return float(self.dist_m[iy, ix]) if 0 <= iy < h and 0 <= ix < w else FAR_M
 
+    def far_from_obstacles(self, xs: np.ndarray, ys: np.ndarray, radius_m: float) -> np.ndarray:
+        """Vectorised sufficient test: True where no occupied square can be within ``radius_m`` of the point
+        (its cell's distance transform, less both half-diagonals, exceeds it); False means "check exactly"."""
+        res = self.resolution_m
+        ix = np.floor((np.asarray(xs) - self.origin_x_m) / res).astype(np.int64)
+        iy = np.floor((np.asarray(ys) - self.origin_y_m) / res).astype(np.int64)
+        h, w = self.dist_m.shape
+        inside = (ix >= 0) & (iy >= 0) & (ix < w) & (iy < h)
+        d = np.where(inside, self.dist_m[np.clip(iy, 0, h - 1), np.clip(ix, 0, w - 1)], -np.inf)
+        return d - res * math.sqrt(2.0) > radius_m
+
     def circle_clear(self, x_m: float, y_m: float, radius_m: float) -> bool:
         """True if no occupied square comes within ``radius_m`` of the point (exact point-to-square distance)."""
         res = self.resolution_m
+        if self.distance_at(x_m, y_m) - res * math.sqrt(2.0) > radius_m:
+            return True          # the nearest occupied centre is that far from the cell: no square is closer
         px = (x_m - self.origin_x_m) / res
         py = (y_m - self.origin_y_m) / res
         r = int(math.ceil(radius_m / res)) + 1

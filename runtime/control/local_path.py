@@ -39,7 +39,12 @@ class LocalPath:
 
     @classmethod
     def of(cls, path_xy: np.ndarray, x_m: float, y_m: float, lookahead_m: float, spacing_m: float) -> "LocalPath":
-        dense = resample(path_xy, spacing_m)
+        return cls.from_dense(resample(path_xy, spacing_m), x_m, y_m, lookahead_m, spacing_m)
+
+    @classmethod
+    def from_dense(cls, dense: np.ndarray, x_m: float, y_m: float, lookahead_m: float,
+                   spacing_m: float) -> "LocalPath":
+        """From a path already resampled at ``spacing_m`` (the controller keeps it while the path is the same)."""
         d = np.hypot(dense[:, 0] - x_m, dense[:, 1] - y_m)
         i0 = int(np.argmin(d))
         n_ahead = int(math.ceil(lookahead_m / spacing_m))

@@ -113,10 +113,10 @@ def _ramped(x0, y0, yaw0, v0, w0, v, w, t, acc, dec, alpha, xs, ys, yaws):  # pr
                     half = 0.5 * wm * h
                     ch, sh = _rot(half)
                     chord = vm * h * (1.0 - half * half / 6.0)
-                    x += chord * (c * ch - s * sh)
-                    y += chord * (s * ch + c * sh)
-                    ca, sa = _rot(2.0 * half)
-                    c, s = c * ca - s * sa, s * ca + c * sa
+                    cm, sm = c * ch - s * sh, s * ch + c * sh       # heading half way through the step
+                    x += chord * cm
+                    y += chord * sm
+                    c, s = cm * ch - sm * sh, sm * ch + cm * sh     # and at its end: the same half turn again
                     th += 2.0 * half
                     cv, cw = nv, nw
             xs[k, j] = x

@@ -14,7 +14,8 @@ already is). A spin is a rotation in place, so it also needs the circumscribed c
 the clear motions the best gains the most footprint clearance (the largest padding, to ``CLEARANCE_CAP_M``, that
 the rectangle clears at the end, minus the same now: a rectangle measure, since a centre distance cannot tell a
 wall at the bumper from one alongside) plus ``heading_weight_m_per_rad`` times how much it turns the robot towards
-``toward_xy`` (the path ahead, when there is one); ties go to the order above (backing out the way it came first). While it runs, each cycle re-checks what is left of the motion from the
+``desired_yaw_rad`` (the path's direction ahead, when there is one: a direction, not a point, so that a mere
+translation earns nothing); ties go to the order above (backing out the way it came first). While it runs, each cycle re-checks what is left of the motion from the
 pose it reached, against the newest map, and stops at the first sign of contact.
 
 ``choose`` and ``step`` take the map, the pose and ``now``; nothing here reads a clock.
@@ -47,7 +48,7 @@ class RecoveryConfig:
     arc_radps: tuple[float, ...] = (0.4, 0.8)        # turn rates of the arcs (0.375 m and 0.19 m radius)
     spin_rad: float = 0.8                            # turn in place this far
     spin_radps: float = 0.6
-    heading_weight_m_per_rad: float = 0.1            # a radian turned towards the path is worth this clearance
+    heading_weight_m_per_rad: float = 0.2            # a radian turned towards the path is worth this clearance
     stop_margin_m: float = 0.05                      # checked this much longer, for the base to stop in
     time_slack: float = 2.0                          # abandoned after slack x its nominal duration
 
@@ -69,7 +70,7 @@ class RecoveryMotion:
     start: Pose2D
     started_s: float
     clearance_gain_m: float        # footprint clearance at the end minus now (see clearance())
-    heading_gain_rad: float = 0.0  # how much closer the heading ends to the direction of ``toward_xy``
+    heading_gain_rad: float = 0.0  # how much closer the heading ends to ``desired_yaw_rad``
 
 
 class Recovery:
@@ -95,21 +96,21 @@ class Recovery:
         return out + [("spin_left", 0.0, c.spin_radps, t_spin), ("spin_right", 0.0, -c.spin_radps, t_spin)]
 
     def choose(self, snapshot: MapSnapshot, pose: Pose2D, now: float,
-               toward_xy: tuple[float, float] | None = None) -> RecoveryMotion | None:
+               desired_yaw_rad: float | None = None) -> RecoveryMotion | None:
         """Start the best clear motion from ``pose`` (and return it), or None when every one touches."""
         self.active = None
         window, pad = self._window(snapshot, pose)
         if pad is None:
             return None
         start_d = self.clearance(window, pose.x_m, pose.y_m, pose.yaw_rad)
-        start_err = _heading_error(pose.x_m, pose.y_m, pose.yaw_rad, toward_xy)
+        start_err = _heading_error(pose.yaw_rad, desired_yaw_rad)
         best: tuple[float, int, RecoveryMotion] | None = None
         for order, (name, v, w, duration) in enumerate(self.candidates()):
             end = self._clear_end(window, pad, pose, v, w, duration)
             if end is None:
                 continue
             gain = self.clearance(window, *end) - start_d
-            turn = start_err - _heading_error(*end, toward_xy)
+            turn = start_err - _heading_error(end[2], desired_yaw_rad)
             key = (round(gain + self.config.heading_weight_m_per_rad * turn, 3), -order)
             if best is None or key > best[:2]:
                 best = (*key, RecoveryMotion(name, v, w, duration, pose, now, gain, turn))
@@ -185,8 +186,6 @@ class Recovery:
         return m.duration_s - done
 
 
-def _heading_error(x: float, y: float, yaw: float, toward_xy: tuple[float, float] | None) -> float:
-    """|angle| between the heading and the direction to ``toward_xy`` (0 when there is none)."""
-    if toward_xy is None or math.hypot(toward_xy[0] - x, toward_xy[1] - y) < 1e-6:
-        return 0.0
-    return abs(wrap_angle(yaw - math.atan2(toward_xy[1] - y, toward_xy[0] - x)))
+def _heading_error(yaw: float, desired_yaw_rad: float | None) -> float:
+    """|angle| between the heading and the desired one (0 when there is none)."""
+    return 0.0 if desired_yaw_rad is None else abs(wrap_angle(yaw - desired_yaw_rad))

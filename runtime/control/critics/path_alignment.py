@@ -10,8 +10,10 @@ rollout's end crosses a corner, which made creeping towards a corner cost more t
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from ...config import positive
@@ -60,6 +62,44 @@ def _decimate(pts: np.ndarray, spacing_m: float) -> np.ndarray:
     return np.concatenate((pts[::step], pts[-1:])) if (len(pts) - 1) % step else pts[::step]
 
 
+@numba.njit(cache=True, nogil=True)
+def _align(xs, ys, yaws, idx, seg, pts, ahead, min_pursuit, dist_out, heading_out):  # pragma: no cover - compiled
+    """Per rollout: the mean distance of its ``idx`` poses to the polyline ``seg`` (a single point counts as a
+    zero-length segment), and |heading error| at its end towards the pursuit point ``ahead`` points beyond the
+    path point ``pts`` nearest that end (0 within ``min_pursuit`` of it). The same arithmetic as the numpy
+    reference ``_segment_d2`` + argmin, one pass, no temporaries."""
+    n_seg = max(seg.shape[0] - 1, 1)
+    for k in range(xs.shape[0]):
+        total = 0.0
+        for i in range(idx.shape[0]):
+            px, py = xs[k, idx[i]], ys[k, idx[i]]
+            best = 1e300
+            for m in range(n_seg):
+                ax, ay = seg[m, 0], seg[m, 1]
+                bx, by = (seg[m + 1, 0], seg[m + 1, 1]) if seg.shape[0] > 1 else (ax, ay)
+                ex, ey = bx - ax, by - ay
+                t = ((px - ax) * ex + (py - ay) * ey) / max(ex * ex + ey * ey, 1e-18)
+                t = min(max(t, 0.0), 1.0)
+                qx, qy = ax + t * ex - px, ay + t * ey - py
+                best = min(best, qx * qx + qy * qy)
+            total += math.sqrt(best)
+        dist_out[k] = total / idx.shape[0]
+        t_n = xs.shape[1] - 1
+        ex, ey = xs[k, t_n], ys[k, t_n]
+        near, best = 0, 1e300
+        for m in range(pts.shape[0]):
+            d2 = (ex - pts[m, 0]) ** 2 + (ey - pts[m, 1]) ** 2
+            if d2 < best:
+                near, best = m, d2
+        j = min(near + ahead, pts.shape[0] - 1)
+        to_x, to_y = pts[j, 0] - ex, pts[j, 1] - ey
+        if math.hypot(to_x, to_y) > min_pursuit:
+            err = yaws[k, t_n] - math.atan2(to_y, to_x)
+            heading_out[k] = abs((err + math.pi) % (2.0 * math.pi) - math.pi)
+        else:
+            heading_out[k] = 0.0
+
+
 class PathAlignmentCritic:
     name = "path_alignment"
 
@@ -71,21 +111,33 @@ class PathAlignmentCritic:
         r = ctx.rollouts
         t_n = r.t_s.shape[0]
         idx = np.unique(np.linspace(0, t_n - 1, self.config.samples).round().astype(np.int64))
-        pts = ctx.local_path.points                                   # (M, 2)
-        px = r.x_m[:, idx, None]                                      # (K, S, 1)
+        pts = np.ascontiguousarray(ctx.local_path.points, dtype=np.float64)          # (M, 2)
+        seg = np.ascontiguousarray(_decimate(pts, ctx.local_path.spacing_m))
+        ahead = int(np.ceil(self.config.heading_lookahead_m / ctx.local_path.spacing_m))
+        dist = np.empty(len(r))
+        heading_err = np.empty(len(r))
+        _align(r.x_m, r.y_m, r.yaw_rad, idx, seg, pts, ahead, MIN_PURSUIT_M, dist, heading_err)
+        cost = dist / self.config.distance_norm_m + self.config.heading_weight * heading_err / np.pi
+        return CriticResult(cost)
+
+    def reference(self, ctx: CriticContext) -> np.ndarray:
+        """The same cost in plain numpy (kept for the test that checks the kernel against it)."""
+        r = ctx.rollouts
+        t_n = r.t_s.shape[0]
+        idx = np.unique(np.linspace(0, t_n - 1, self.config.samples).round().astype(np.int64))
+        pts = ctx.local_path.points
+        px = r.x_m[:, idx, None]
         py = r.y_m[:, idx, None]
         dist = np.sqrt(_segment_d2(px, py, _decimate(pts, ctx.local_path.spacing_m)).min(axis=2)).mean(axis=1)
-        dx = r.x_m[:, -1, None] - pts[None, :, 0]                     # (K, M) rollout ends to path points
+        dx = r.x_m[:, -1, None] - pts[None, :, 0]
         dy = r.y_m[:, -1, None] - pts[None, :, 1]
         ahead = int(np.ceil(self.config.heading_lookahead_m / ctx.local_path.spacing_m))
-        pursuit = pts[np.minimum((dx * dx + dy * dy).argmin(axis=1) + ahead, len(pts) - 1)]   # (K, 2)
+        pursuit = pts[np.minimum((dx * dx + dy * dy).argmin(axis=1) + ahead, len(pts) - 1)]
         to_x = pursuit[:, 0] - r.x_m[:, -1]
         to_y = pursuit[:, 1] - r.y_m[:, -1]
         heading_err = np.abs(wrap_angle(r.yaw_rad[:, -1] - np.arctan2(to_y, to_x)))
-        # at the path's end the pursuit point is the goal itself, which has no heading to align with
         heading_err = np.where(np.hypot(to_x, to_y) > MIN_PURSUIT_M, heading_err, 0.0)
-        cost = dist / self.config.distance_norm_m + self.config.heading_weight * heading_err / np.pi
-        return CriticResult(cost)
+        return dist / self.config.distance_norm_m + self.config.heading_weight * heading_err / np.pi
 
     def observe(self, chosen_v_mps, chosen_omega_radps, pose, now_s) -> None:
         pass
