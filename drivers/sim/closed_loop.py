@@ -30,7 +30,7 @@ from runtime.settings import Settings
 from runtime.warmup import warm_up
 
 from .recording import RecordingBus
-from .run_output import coverage, place_in_map
+from .run_output import coverage, map_placement
 from .scan2d import SimScan2d
 from .scout_base import SimBaseConfig, SimulatedScoutBase
 from .sim_config import SimSensorConfig
@@ -50,7 +50,7 @@ class RunSpec:
     max_distance_m: float = 1500.0
     max_sim_s: float = 7200.0
     target: float = 0.95
-    tick_s: float = 0.01
+    tick_s: float = 0.02                   # the CAN period: one 0x111 slot and one feedback batch per tick
     trajectory_period_s: float = 0.05      # 20 Hz true-pose samples
     coverage_period_s: float = 0.5         # how often coverage is measured (for the curve and distance-to-target)
     slip: float = 0.0
@@ -118,6 +118,7 @@ class LockstepSim:
         self.runtime = Runtime(settings, runtime_bus, spec.explorer, localization=localization, seed=spec.seed,
                                **inputs)
         self._start = Transform2D(*self.world.start)
+        self._placement = map_placement(self.world.start, self.world.truth)
         self._odom_of_map = self._start.inverse()
 
     # ------------------------------------------------------------------ the loop
@@ -200,7 +201,7 @@ class LockstepSim:
         snap = self.runtime.autonomy.snapshot
         if snap is None:
             return 0.0
-        return coverage(place_in_map(snap.tri, snap.geometry, self.world.start, self.world.truth), truth_free)
+        return coverage(self._placement.place(snap.tri, snap.geometry), truth_free)
 
     def final_map(self):
         """(tri, geometry) of the runtime's grid now."""

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from runtime.frames import Transform2D
-from runtime.mapping.grid_io import place_in_frame, save_grid
+from runtime.mapping.grid_io import FramePlacement, save_grid
 from runtime.mapping.mapio import FREE, OCCUPIED, MapFile
 from runtime.mapping.snapshot import GridGeometry
 
@@ -29,12 +29,16 @@ SUMMARY_KEYS = ("map", "explorer", "coverage", "observable_fraction", "path_leng
                 "termination", "sim_s", "wall_s", "mode", "sensor", "localization", "model_sha256")
 
 
+def map_placement(start_pose: tuple[float, float, float], truth: MapFile) -> FramePlacement:
+    """Places odom grids onto the truth image (row 0 at the top): odom's origin is the start pose in ``map``."""
+    return FramePlacement(Transform2D(*start_pose), truth.height, truth.width, truth.resolution_m,
+                          (truth.origin[0], truth.origin[1]))
+
+
 def place_in_map(tri: np.ndarray, geometry: GridGeometry, start_pose: tuple[float, float, float],
                  truth: MapFile) -> np.ndarray:
-    """The odom grid ``tri`` (array[iy, ix], iy up) resampled onto the truth image (row 0 at the top): odom's
-    origin is the start pose in ``map``."""
-    return place_in_frame(tri, geometry, Transform2D(*start_pose), truth.height, truth.width, truth.resolution_m,
-                          (truth.origin[0], truth.origin[1]))
+    """The odom grid ``tri`` (array[iy, ix], iy up) resampled onto the truth image."""
+    return map_placement(start_pose, truth).place(tri, geometry)
 
 
 def coverage(map_png: np.ndarray, truth_free: np.ndarray) -> float:

@@ -32,24 +32,40 @@ def load_grid(yaml_path: str | Path) -> tuple[np.ndarray, GridGeometry]:
     return tri, GridGeometry(m.resolution_m, m.origin[0], m.origin[1], m.height, m.width)
 
 
-def place_in_frame(tri: np.ndarray, geometry: GridGeometry, grid_in_frame: Transform2D, height: int, width: int,
-                   resolution_m: float, origin_xy_m: tuple[float, float]) -> np.ndarray:
-    """Resample ``tri`` (odom) into an image of another frame (row 0 at the top), nearest neighbour.
+class FramePlacement:
+    """Resamples odom grids into an image of another frame (row 0 at the top), nearest neighbour.
 
     ``grid_in_frame`` is the odom frame's pose in the target frame (for ``map``: the start pose). Output pixels
-    whose centre falls outside the grid are UNKNOWN; values stay 0/205/254."""
-    rows = np.arange(height)
-    cols = np.arange(width)
-    xm = origin_xy_m[0] + (cols + 0.5) * resolution_m                    # (W,)
-    ym = origin_xy_m[1] + (height - rows - 0.5) * resolution_m           # (H,)
-    c, s = math.cos(grid_in_frame.yaw_rad), math.sin(grid_in_frame.yaw_rad)
-    dx = xm[None, :] - grid_in_frame.x_m
-    dy = ym[:, None] - grid_in_frame.y_m
-    xo = c * dx + s * dy                                                  # odom = R^T (p - t)
-    yo = -s * dx + c * dy
-    ix = np.floor((xo - geometry.origin_x_m) / geometry.resolution_m).astype(np.int64)
-    iy = np.floor((yo - geometry.origin_y_m) / geometry.resolution_m).astype(np.int64)
-    inside = (ix >= 0) & (ix < geometry.width) & (iy >= 0) & (iy < geometry.height)
-    out = np.full((height, width), UNKNOWN, dtype=np.uint8)
-    out[inside] = tri[iy[inside], ix[inside]]
-    return out
+    whose centre falls outside the grid are UNKNOWN; values stay 0/205/254. The pixel centres in odom are computed
+    once, and the cell indices once per grid geometry (a grid changes geometry only when it grows), so placing the
+    same growing grid many times (the benchmark's coverage curve) costs one gather each."""
+
+    def __init__(self, grid_in_frame: Transform2D, height: int, width: int, resolution_m: float,
+                 origin_xy_m: tuple[float, float]) -> None:
+        self.shape = (height, width)
+        xm = origin_xy_m[0] + (np.arange(width) + 0.5) * resolution_m                   # (W,)
+        ym = origin_xy_m[1] + (height - np.arange(height) - 0.5) * resolution_m         # (H,)
+        c, s = math.cos(grid_in_frame.yaw_rad), math.sin(grid_in_frame.yaw_rad)
+        dx = xm[None, :] - grid_in_frame.x_m
+        dy = ym[:, None] - grid_in_frame.y_m
+        self._xo = (c * dx + s * dy).ravel()                                             # odom = R^T (p - t)
+        self._yo = (-s * dx + c * dy).ravel()
+        self._geometry: GridGeometry | None = None
+        self._index = self._inside = None
+
+    def place(self, tri: np.ndarray, geometry: GridGeometry) -> np.ndarray:
+        if geometry != self._geometry:
+            ix = np.floor((self._xo - geometry.origin_x_m) / geometry.resolution_m).astype(np.int64)
+            iy = np.floor((self._yo - geometry.origin_y_m) / geometry.resolution_m).astype(np.int64)
+            self._inside = np.flatnonzero((ix >= 0) & (ix < geometry.width) & (iy >= 0) & (iy < geometry.height))
+            self._index = iy[self._inside] * geometry.width + ix[self._inside]
+            self._geometry = geometry
+        out = np.full(self.shape[0] * self.shape[1], UNKNOWN, dtype=np.uint8)
+        out[self._inside] = np.ascontiguousarray(tri).ravel()[self._index]
+        return out.reshape(self.shape)
+
+
+def place_in_frame(tri: np.ndarray, geometry: GridGeometry, grid_in_frame: Transform2D, height: int, width: int,
+                   resolution_m: float, origin_xy_m: tuple[float, float]) -> np.ndarray:
+    """One-shot ``FramePlacement(...).place(tri, geometry)``."""
+    return FramePlacement(grid_in_frame, height, width, resolution_m, origin_xy_m).place(tri, geometry)
