@@ -179,3 +179,15 @@ def test_a_phantom_obstacle_inside_the_footprint_fails_the_goal_only_after_the_r
     assert explorer.reports == [((3.0, 3.0), "failed")]
     assert events.count("recovery_blocked") == cfg.max_recoveries and events[-2:] == ["goal_blocked", "exploration_done"]
     assert aut.recoveries == 0 and aut.outcomes == {"failed": 1}
+
+
+def test_autonomy_config_from_toml_tables_and_checks():
+    import pytest
+
+    from runtime.config import ConfigError, from_dict
+    cfg = from_dict(AutonomyConfig, {"stall_timeout_s": 4, "recovery": {"distances_m": [0.3, 0.1]}})
+    assert cfg.stall_timeout_s == 4.0 and cfg.recovery.distances_m == (0.3, 0.1)
+    with pytest.raises(ConfigError, match="recovery.distances_m"):
+        from_dict(AutonomyConfig, {"recovery": {"distances_m": "far"}})
+    with pytest.raises(ConfigError, match="max_recoveries"):
+        from_dict(AutonomyConfig, {"max_recoveries": 0})

@@ -150,3 +150,20 @@ def test_pose_beyond_window_is_a_collision(yaw):
     xs = np.full((1, 1), 3.0)
     first_hit, _ = check_rollouts(window, xs, xs, np.full((1, 1), yaw), A, B)
     assert first_hit[0] == 0
+
+
+def test_circle_clear_is_the_exact_point_to_square_distance():
+    rng = np.random.default_rng(21)
+    tri = np.full((40, 40), FREE, np.uint8)
+    tri[rng.random(tri.shape) < 0.02] = OCCUPIED
+    window = ObstacleWindow.around(snapshot_of(tri), 1.0, 1.0, 0.9)
+    iy, ix = np.nonzero(window.occ)
+    for _ in range(300):
+        x, y, r = rng.uniform(0.3, 1.7), rng.uniform(0.3, 1.7), rng.uniform(0.05, 0.5)
+        px, py = (x - window.origin_x_m) / RES, (y - window.origin_y_m) / RES
+        dx = np.maximum(np.abs(ix + 0.5 - px) - 0.5, 0.0)
+        dy = np.maximum(np.abs(iy + 0.5 - py) - 0.5, 0.0)
+        d = np.hypot(dx, dy) * RES
+        if abs(d.min() - r) < 1e-9:
+            continue
+        assert window.circle_clear(x, y, r) == bool(d.min() > r)

@@ -51,11 +51,9 @@ ZERO_SNAP = 1e-9          # a sample this close to 0 is 0: linspace leaves 1e-17
 
 
 def _axis(lo: float, hi: float, n: int, current: float) -> np.ndarray:
-    values = np.linspace(lo, hi, n)
-    extra = [x for x in (0.0, current) if lo <= x <= hi]
-    values = np.concatenate((values, extra))
-    values[np.abs(values) < ZERO_SNAP] = 0.0
-    return np.unique(values)
+    values = [lo + (hi - lo) * k / (n - 1) for k in range(n)]       # linspace, without its call overhead
+    values += [x for x in (0.0, current) if lo <= x <= hi]
+    return np.unique(np.array([0.0 if abs(x) < ZERO_SNAP else x for x in values]))
 
 
 def sample_velocities(window: VelocityWindow, n_v: int, n_omega: int, current: tuple[float, float]

@@ -103,18 +103,28 @@ class ObstacleWindow:
         res = self.resolution_m
         if self.distance_at(x_m, y_m) - res * math.sqrt(2.0) > radius_m:
             return True          # the nearest occupied centre is that far from the cell: no square is closer
-        px = (x_m - self.origin_x_m) / res
-        py = (y_m - self.origin_y_m) / res
-        r = int(math.ceil(radius_m / res)) + 1
-        h, w = self.occ.shape
-        y0, y1 = max(int(py) - r, 0), min(int(py) + r + 1, h)
-        x0, x1 = max(int(px) - r, 0), min(int(px) + r + 1, w)
-        iy, ix = np.nonzero(self.occ[y0:y1, x0:x1])
-        if iy.size == 0:
-            return True
-        dx = np.maximum(np.abs(x0 + ix + 0.5 - px) - 0.5, 0.0)
-        dy = np.maximum(np.abs(y0 + iy + 0.5 - py) - 0.5, 0.0)
-        return bool(np.hypot(dx, dy).min() * res > radius_m)
+        return bool(_circle_clear(self.occ, self.next_occ, (x_m - self.origin_x_m) / res,
+                                  (y_m - self.origin_y_m) / res, radius_m / res))
+
+
+@numba.njit(cache=True, nogil=True)
+def _circle_clear(occ, nxt, px, py, radius):  # pragma: no cover - compiled
+    """In cell units: no occupied square (visited through ``nxt``) within ``radius`` of (px, py)."""
+    r = int(math.ceil(radius)) + 1
+    h, w = occ.shape
+    y0, y1 = max(int(py) - r, 0), min(int(py) + r + 1, h)
+    x0, x1 = max(int(px) - r, 0), min(int(px) + r + 1, w)
+    for iy in range(y0, y1):
+        dy = max(abs(iy + 0.5 - py) - 0.5, 0.0)
+        if dy > radius:
+            continue
+        ix = nxt[iy, x0]
+        while ix < x1:
+            dx = max(abs(ix + 0.5 - px) - 0.5, 0.0)
+            if math.sqrt(dx * dx + dy * dy) <= radius:
+                return False
+            ix = nxt[iy, ix + 1]
+    return True
 
 
 def next_occupied(occ: np.ndarray) -> np.ndarray:
@@ -277,4 +287,5 @@ def warm_up() -> None:
     xs = np.full((1, 1), 0.2)
     check_rollouts(window, xs, xs, xs, 0.05, 0.05)
     count_hits(window, xs, xs, xs, np.zeros(1, np.int64), 0.05, 0.05)
+    window.circle_clear(0.2, 0.2, 0.05)
     pose_collides(window, 0.2, 0.2, 0.0, 0.05, 0.05)

@@ -15,7 +15,10 @@ the clear motions the best gains the most footprint clearance (the largest paddi
 the rectangle clears at the end, minus the same now: a rectangle measure, since a centre distance cannot tell a
 wall at the bumper from one alongside) plus ``heading_weight_m_per_rad`` times how much it turns the robot towards
 ``desired_yaw_rad`` (the path's direction ahead, when there is one: a direction, not a point, so that a mere
-translation earns nothing); ties go to the order above (backing out the way it came first). While it runs, each cycle re-checks what is left of the motion from the
+translation earns nothing), plus ``turn_room_bonus_m`` when the robot must still turn a lot (more than
+``turn_room_rad`` off that heading) and the motion ends where it may rotate in place (the circumscribed circle
+clear): in a doorway it cannot turn in, the way out is to back off to where it can; ties go to the order above
+(backing out the way it came first). While it runs, each cycle re-checks what is left of the motion from the
 pose it reached, against the newest map, and stops at the first sign of contact.
 
 ``choose`` and ``step`` take the map, the pose and ``now``; nothing here reads a clock.
@@ -43,12 +46,14 @@ CLEARANCE_STEP_M = 0.005
 @dataclass(frozen=True)
 class RecoveryConfig:
     """Shapes of the recovery motions (TOML ``[autonomy.recovery]``)."""
-    distances_m: tuple[float, ...] = (0.25, 0.12)   # back up (or creep forward) this far, longest first
+    distances_m: tuple[float, ...] = (0.5, 0.25, 0.12)   # back up (or creep forward) this far, longest first
     speed_mps: float = 0.15                          # at this speed (within the reverse limit)
     arc_radps: tuple[float, ...] = (0.4, 0.8)        # turn rates of the arcs (0.375 m and 0.19 m radius)
     spin_rad: float = 0.8                            # turn in place this far
     spin_radps: float = 0.6
     heading_weight_m_per_rad: float = 0.2            # a radian turned towards the path is worth this clearance
+    turn_room_rad: float = 1.0                       # still this far off the path's heading at the end ...
+    turn_room_bonus_m: float = 0.1                   # ... ending where it may spin is worth this clearance
     stop_margin_m: float = 0.05                      # checked this much longer, for the base to stop in
     time_slack: float = 2.0                          # abandoned after slack x its nominal duration
 
@@ -57,8 +62,8 @@ class RecoveryConfig:
             positive(name, getattr(self, name))
         if not self.distances_m or min(self.distances_m) <= 0 or any(w <= 0 for w in self.arc_radps):
             raise ValueError("distances_m must be non-empty and > 0, arc_radps > 0")
-        if self.stop_margin_m < 0 or self.heading_weight_m_per_rad < 0:
-            raise ValueError("stop_margin_m and heading_weight_m_per_rad must be >= 0")
+        if min(self.stop_margin_m, self.heading_weight_m_per_rad, self.turn_room_rad, self.turn_room_bonus_m) < 0:
+            raise ValueError("stop_margin_m, heading_weight_m_per_rad and the turn-room values must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -104,14 +109,19 @@ class Recovery:
             return None
         start_d = self.clearance(window, pose.x_m, pose.y_m, pose.yaw_rad)
         start_err = _heading_error(pose.yaw_rad, desired_yaw_rad)
+        spin_radius = self.robot.circumscribed_radius_m + max(pad, 0.0)
         best: tuple[float, int, RecoveryMotion] | None = None
         for order, (name, v, w, duration) in enumerate(self.candidates()):
             end = self._clear_end(window, pad, pose, v, w, duration)
             if end is None:
                 continue
             gain = self.clearance(window, *end) - start_d
-            turn = start_err - _heading_error(end[2], desired_yaw_rad)
-            key = (round(gain + self.config.heading_weight_m_per_rad * turn, 3), -order)
+            end_err = _heading_error(end[2], desired_yaw_rad)
+            turn = start_err - end_err
+            score = gain + self.config.heading_weight_m_per_rad * turn
+            if end_err > self.config.turn_room_rad and window.circle_clear(end[0], end[1], spin_radius):
+                score += self.config.turn_room_bonus_m
+            key = (round(score, 3), -order)
             if best is None or key > best[:2]:
                 best = (*key, RecoveryMotion(name, v, w, duration, pose, now, gain, turn))
         self.active = best[2] if best is not None else None
