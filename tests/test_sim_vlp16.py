@@ -14,10 +14,11 @@ from drivers.sim.sim_config import MountConfig, SimSensorConfig, Vlp16SimConfig
 from drivers.sim.vlp16 import (ELEVATION_DEG, SURFACE_FLOOR, SURFACE_NONE, SURFACE_WALL, VERTICAL_OFFSET_M,
                                SimVlp16)
 from drivers.sim.world import World
+from drivers.vlp16.decode import Vlp16Decoder
 from runtime.config import ConfigError, from_dict
 from tests.test_sim_world import room_map
 
-vd = pytest.importorskip("velodyne_decoder")
+import velodyne_decoder as vd  # noqa: E402  (a [dev] dependency: the peer decoder)
 
 LASER_OF_RING = np.argsort(ELEVATION_DEG)             # ring 0 is the lowest beam
 ROOM = dict(width_m=8.0, height_m=6.0)                 # free interior [0.1, 7.9] x [0.1, 5.9]
@@ -304,9 +305,8 @@ def test_mount_height_and_config_validation():
 
 
 def test_our_decoder_puts_the_points_on_the_walls_too(two_revolutions):
-    decode = pytest.importorskip("drivers.vlp16.decode")
     _, batch, peer, _ = two_revolutions
-    cloud = decode.Vlp16Decoder(min_range_m=0.1).decode(batch.payloads()).cloud
+    cloud = Vlp16Decoder(min_range_m=0.1).decode(batch.payloads()).cloud
     dist = raw_fields(batch.data)[2]
     assert len(cloud) == int((dist > 0).sum()) == len(peer)
     np.testing.assert_array_equal(cloud.ring, peer["ring"])
@@ -320,10 +320,9 @@ def test_our_decoder_puts_the_points_on_the_walls_too(two_revolutions):
 
 
 def test_our_decoder_reads_the_dual_layout():
-    decode = pytest.importorskip("drivers.vlp16.decode")
     world = World(room_map(**ROOM, start=POSE, pillars=[(4.0, 3.0, 4.3, 3.3)]))
     batch = sensor(world, **return_mode_dual()).generate(151, POSE)
-    cloud = decode.Vlp16Decoder(min_range_m=0.1).decode(batch.payloads()).cloud
+    cloud = Vlp16Decoder(min_range_m=0.1).decode(batch.payloads()).cloud
     peer, _ = peer_decode(batch.payloads(), batch.send_s)
     assert len(cloud) == len(peer)
     np.testing.assert_array_equal(np.bincount(cloud.return_kind, minlength=4),

@@ -27,7 +27,7 @@ def capture_packets(name: str):
 @lru_cache(maxsize=None)
 def oracle(name: str) -> dict:
     """velodyne_decoder's points for a capture (stream decoder, default config), time as seconds past the hour."""
-    vd = pytest.importorskip("velodyne_decoder")
+    import velodyne_decoder as vd          # a [dev] dependency: the peer decoder we are held to
     dec = vd.StreamDecoder(vd.Config(model=vd.Model.VLP16))
     scans = [r for p in capture_packets(name) if (r := dec.decode(p.stamp_s, p.payload)) is not None]
     if (r := dec.finish()) is not None:
