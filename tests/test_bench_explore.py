@@ -40,6 +40,8 @@ def test_bench_explore_writes_recomputable_files(cli, tmp_path):
         assert s["coverage"] == pytest.approx(np.sum((png == FREE) & free) / free.sum(), abs=1e-5)
         xy = np.array([[float(r["x"]), float(r["y"])] for r in csv.DictReader(open(d / "trajectory.csv"))])
         assert s["path_length_m"] == pytest.approx(np.sum(np.hypot(*np.diff(xy, axis=0).T)), abs=0.01)
+        assert {p.name for p in d.iterdir()} == {"map.png", "trajectory.csv", "summary.json", "map.yaml",
+                                                 "map_runtime.png", "trajectory.png", "coverage_curve.json"}
         curve = json.loads((d / "coverage_curve.json").read_text())
         assert curve[-1][1] == pytest.approx(s["coverage"], abs=0.01)
         if s["distance_to_target_m"] is not None:

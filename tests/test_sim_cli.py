@@ -46,7 +46,9 @@ def test_sim_out_files_follow_the_contract(cli, tmp_path):
     assert list(rows[0]) == ["t", "x", "y", "yaw"] and np.all(np.diff(t) <= 0.1 + 1e-6)    # >= 10 Hz
     assert s["coverage"] > 0.2 and s["mode"] == "lockstep" and s["sensor"] == "scan2d"
     assert 0.9 <= s["observable_fraction"] <= 1.0
-    assert (out / "map.yaml").exists() and (out / "map_runtime.png").exists() and (out / "trajectory.png").exists()
+    files = {p.name for p in out.iterdir()}
+    assert files == {"map.png", "trajectory.csv", "summary.json", "map.yaml", "map_runtime.png", "trajectory.png",
+                     "coverage_curve.json"}                     # the same set as a bench explore run
     runtime_map = load_map(out / "map.yaml")             # the runtime's own map reads back as a map_server map
     assert np.sum(runtime_map.tri == FREE) > 0.2 * free.sum()
 

@@ -7,7 +7,6 @@ line and makes the command exit 1 after all others finished.
 """
 from __future__ import annotations
 
-import json
 import multiprocessing as mp
 import sys
 import traceback
@@ -33,7 +32,6 @@ def _one(map_yaml: str, explorer: str, opts: dict) -> dict:
         out_dir = Path(opts["out"]) / spec.map_yaml.stem / explorer
         summary = write_outputs(out_dir, result, opts["mode"])
         curve = [(round(d, 3), round(c, 5)) for d, c in result.curve]
-        (out_dir / "coverage_curve.json").write_text(json.dumps(curve) + "\n")
         return {"summary": summary, "curve": curve}
     except Exception as exc:  # a crashed run is a row with the reason, never a lost benchmark
         return {"error": f"{type(exc).__name__}: {exc}", "map": Path(map_yaml).stem, "explorer": explorer,

@@ -6,7 +6,8 @@ Under the run directory:
 - ``trajectory.csv``: ``t,x,y,yaw``, the true pose in ``map``, seconds since start;
 - ``summary.json``: the figures, every one recomputable from the files;
 - ``map.yaml`` + ``map_runtime.png``: the runtime's own grid in ``odom`` (map_server format);
-- ``trajectory.png``: the truth map with the runtime map tinted over it and the path drawn.
+- ``trajectory.png``: the truth map with the runtime map tinted over it and the path drawn;
+- ``coverage_curve.json``: the run's (path length m, coverage) samples.
 """
 from __future__ import annotations
 
@@ -89,7 +90,8 @@ def draw_trajectory(truth: MapFile, map_png: np.ndarray, xy_map: np.ndarray) -> 
 
 
 def write_run(out_dir: Path, truth: MapFile, tri: np.ndarray, geometry: GridGeometry,
-              start_pose: tuple[float, float, float], trajectory: np.ndarray, summary: dict) -> dict:
+              start_pose: tuple[float, float, float], trajectory: np.ndarray, summary: dict,
+              curve: list[tuple[float, float]] | None = None) -> dict:
     """Write every per-run file. ``summary`` holds the run's own figures; the map-derived ones (coverage,
     false_free_fraction, path_length_m) are computed here from what is written, so they always agree."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -107,6 +109,9 @@ def write_run(out_dir: Path, truth: MapFile, tri: np.ndarray, geometry: GridGeom
     summary = {**{k: summary[k] for k in SUMMARY_KEYS if k in summary},
                **{k: v for k, v in summary.items() if k not in SUMMARY_KEYS}}
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=False) + "\n")
+    if curve is not None:       # (path length m, coverage) samples: the run's coverage-vs-distance curve
+        rounded = [(round(d, 3), round(c, 5)) for d, c in curve]
+        (out_dir / "coverage_curve.json").write_text(json.dumps(rounded) + "\n")
     return summary
 
 

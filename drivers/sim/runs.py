@@ -113,7 +113,7 @@ def write_outputs(out_dir: Path, result: RunResult, mode: str) -> dict:
     grid = result.runtime.autonomy.map.grid
     summary = summarize(result, mode)
     return write_run(out_dir, result.world.truth, grid.tri, grid.geometry, result.world.start, result.trajectory,
-                     summary)
+                     summary, curve=result.curve)
 
 
 def _event_counts(result: RunResult) -> dict[str, int]:
