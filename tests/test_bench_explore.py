@@ -48,6 +48,20 @@ def test_bench_explore_writes_recomputable_files(cli, tmp_path):
             assert s["distance_to_target_m"] <= s["path_length_m"] + 1e-6
         assert s["decisions"] >= 1 and s["decision_ms_p50"] is not None
     assert cv2.imread(str(out / "coverage_vs_distance.png")) is not None
+    table = {line.split()[0]: line for line in proc.stdout.splitlines() if line.startswith(("frontier", "nearest"))}
+    assert set(table) == {"frontier", "nearest"}                         # the per-explorer summary is printed
+
+
+def test_aggregate_counts_only_maps_that_allow_the_target():
+    from drivers.sim.bench_explore import aggregate
+    row = dict(explorer="x", coverage=0.96, distance_to_target_m=10.0, decision_ms_p50=1.0, decision_ms_p99=2.0,
+               collisions=0, false_free_fraction=0.01, termination="no_frontier")
+    rows = [dict(row, observable_fraction=1.0), dict(row, observable_fraction=0.9, coverage=0.89,
+                                                     distance_to_target_m=None),
+            dict(row, observable_fraction=0.99, coverage=0.5, distance_to_target_m=None, termination="stuck")]
+    (a,) = aggregate(rows)
+    assert (a["reached"], a["observable_ok"], a["runs"]) == (1, 2, 3)
+    assert a["median_distance_to_target_m"] == 10.0 and a["terminations"] == {"no_frontier": 2, "stuck": 1}
 
 
 def test_bench_explore_rejects_bad_requests(cli, tmp_path):

@@ -60,6 +60,7 @@ def run_bench(maps: list[Path], explorers: list[str], args, config_path: Path | 
               for r in results if "summary" in r}
     Path(args.out).mkdir(parents=True, exist_ok=True)
     draw_coverage_curves(curves, Path(args.out) / "coverage_vs_distance.png", target=args.target)
+    print_aggregate([r["summary"] for r in results if "summary" in r], args.target)
     failed = [r for r in results if "error" in r]
     if failed:
         raise CliError(f"{len(failed)} of {len(jobs)} runs failed (first: {failed[0]['map']}/"
@@ -83,3 +84,42 @@ def _report(row: dict, k: int, n: int) -> dict:
           f"{s['termination']}, {s['collisions']} collisions, decision p50 {s['decision_ms_p50']} ms, "
           f"{s['sim_s'] / max(s['wall_s'], 1e-9):.1f}x", flush=True)
     return row
+
+
+def aggregate(rows: list[dict], target: float = 0.95, observable_min: float = 0.97) -> list[dict]:
+    """Per explorer: maps reaching the target coverage among maps whose observable fraction allows it, the median
+    path length to the target, median decision time, collisions and how runs ended."""
+    import numpy as np
+    out = []
+    for name in sorted({r["explorer"] for r in rows}):
+        mine = [r for r in rows if r["explorer"] == name]
+        fair = [r for r in mine if r["observable_fraction"] >= observable_min]
+        reached = [r for r in fair if r["coverage"] >= target and r["distance_to_target_m"] is not None]
+        ends: dict[str, int] = {}
+        for r in mine:
+            ends[r["termination"]] = ends.get(r["termination"], 0) + 1
+        p50 = [r["decision_ms_p50"] for r in mine if r["decision_ms_p50"] is not None]
+        p99 = [r["decision_ms_p99"] for r in mine if r["decision_ms_p99"] is not None]
+        out.append({
+            "explorer": name, "runs": len(mine), "observable_ok": len(fair), "reached": len(reached),
+            "median_distance_to_target_m": float(np.median([r["distance_to_target_m"] for r in reached]))
+            if reached else None,
+            "median_coverage": float(np.median([r["coverage"] for r in mine])),
+            "median_decision_ms_p50": float(np.median(p50)) if p50 else None,
+            "median_decision_ms_p99": float(np.median(p99)) if p99 else None,
+            "collisions": int(sum(r["collisions"] for r in mine)),
+            "max_false_free": float(max(r["false_free_fraction"] for r in mine)),
+            "terminations": ends,
+        })
+    return out
+
+
+def print_aggregate(rows: list[dict], target: float) -> None:
+    print(f"\n{'explorer':<14}{'reached':>10}{'median m to target':>20}{'median cov':>12}{'decision ms p50':>17}"
+          f"{'collisions':>12}{'max false-free':>16}  terminations")
+    for a in aggregate(rows, target):
+        d = "-" if a["median_distance_to_target_m"] is None else f"{a['median_distance_to_target_m']:.1f}"
+        ms = "-" if a["median_decision_ms_p50"] is None else f"{a['median_decision_ms_p50']:.2f}"
+        print(f"{a['explorer']:<14}{a['reached']:>4}/{a['observable_ok']:<5}{d:>20}{a['median_coverage']:>12.3f}"
+              f"{ms:>17}{a['collisions']:>12}{a['max_false_free']:>16.4f}  {a['terminations']}")
+    print(f"(reached: runs at >= {target:.0%} coverage among maps whose observable fraction >= 0.97)")
