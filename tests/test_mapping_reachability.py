@@ -1,4 +1,5 @@
-"""Reachability equals the known path distance on small grids and a brute-force Dijkstra on random ones."""
+"""Reachability equals the known path distance on small grids and a brute-force Dijkstra on random ones; the 2x2
+blocks keep the fine grid's connectivity exactly (squeezes included, unknown slivers never bridged)."""
 from __future__ import annotations
 
 import heapq
@@ -15,7 +16,7 @@ RES = 0.05
 
 
 def dijkstra_reference(passable: np.ndarray, src: tuple[int, int]) -> np.ndarray:
-    """Textbook heap Dijkstra, same moves (8-connected, no corner cutting), exact sqrt(2) diagonals."""
+    """Textbook heap Dijkstra, same moves (8-connected, diagonal squeezes allowed), exact sqrt(2) diagonals."""
     h, w = passable.shape
     dist = np.full((h, w), np.inf)
     dist[src] = 0.0
@@ -30,8 +31,6 @@ def dijkstra_reference(passable: np.ndarray, src: tuple[int, int]) -> np.ndarray
                     continue
                 ny, nx = y + dy, x + dx
                 if not (0 <= ny < h and 0 <= nx < w) or not passable[ny, nx]:
-                    continue
-                if dy and dx and not (passable[y + dy, x] and passable[y, x + dx]):
                     continue
                 nd = d + (math.sqrt(2.0) if dy and dx else 1.0)
                 if nd < dist[ny, nx]:
@@ -66,11 +65,43 @@ def test_wall_with_a_gap_forces_the_detour():
     assert r[10, 20] > 20 * RES * 1.2          # longer than the straight line through the wall
 
 
-def test_no_corner_cutting_between_diagonal_blocks():
-    passable = np.ones((3, 3), dtype=bool)
-    passable[0, 1] = passable[1, 0] = False
-    r = reach_field(passable, (0, 0), RES)
-    assert np.isinf(r[1, 1])                  # boxed in: both orthogonal cells blocked
+def test_a_diagonal_squeeze_connects_at_both_block_sizes():
+    passable = np.zeros((6, 6), dtype=bool)
+    passable[1, 1] = passable[2, 2] = True     # touching at one corner only (2, 2 is in the next 2x2 block)
+    passable[3, 3] = passable[4, 4] = True
+    for k in (1, 2):
+        r = reach_field(passable, (1, 1), RES, coarsen=k)
+        assert np.isfinite(r[[1, 2, 3, 4], [1, 2, 3, 4]]).all(), k
+
+
+def test_coarse_blocks_never_bridge_a_gap_the_fine_grid_has():
+    # two passable cells in side-by-side blocks but not adjacent: (0, 0) | (0, 3), with (0, 1) and (0, 2) blocked
+    passable = np.zeros((2, 4), dtype=bool)
+    passable[0, 0] = passable[0, 3] = True
+    assert np.isinf(reach_field(passable, (0, 0), RES, coarsen=2)[0, 3])
+    # ... and diagonal blocks that share a corner whose cells are not both passable
+    passable = np.zeros((4, 4), dtype=bool)
+    passable[0, 0] = passable[1, 0] = passable[2, 2] = passable[3, 3] = True      # (1, 1) and (2, 2): no
+    assert np.isinf(reach_field(passable, (0, 0), RES, coarsen=2)[3, 3])
+
+
+def test_coarse_connectivity_is_exactly_the_fine_connectivity_on_random_grids():
+    import cv2
+    rng = np.random.default_rng(5)
+    for trial in range(20):
+        passable = rng.random((37, 41)) > rng.uniform(0.35, 0.6)    # odd sizes: partial blocks at the edges
+        ys, xs = np.nonzero(passable)
+        src = (int(ys[0]), int(xs[0]))
+        _, labels = cv2.connectedComponents(passable.view(np.uint8), connectivity=8)
+        want = labels == labels[src]
+        for k in (1, 2):
+            got = np.isfinite(reach_field(passable, src, RES, coarsen=k))
+            np.testing.assert_array_equal(got, want, err_msg=f"trial {trial} coarsen {k}")
+
+
+def test_larger_blocks_are_refused():
+    with pytest.raises(ValueError, match="1 or 2"):
+        Reachability(3)
 
 
 def test_random_grids_match_reference():
@@ -133,3 +164,21 @@ def test_coarse_blocks_agree_with_the_exact_field_on_an_inflated_map():
     fin = np.isfinite(exact)
     assert np.abs(coarse[fin] - exact[fin]).max() <= 0.15
     assert np.isinf(coarse[~passable]).all()
+
+
+def test_incremental_block_updates_equal_a_rebuild():
+    # the map stage changes passable cells in a box and tells the solver; the blocks' cell masks and the steps of
+    # the blocks around the box must follow, at both block sizes and with boxes on odd cells
+    rng = np.random.default_rng(9)
+    for k in (1, 2):
+        passable = rng.random((45, 53)) > 0.4
+        solver = Reachability(k)
+        solver.rebuild(passable)
+        for _ in range(15):
+            y0, x0 = rng.integers(0, 40), rng.integers(0, 48)
+            y1, x1 = y0 + rng.integers(1, 6), x0 + rng.integers(1, 6)
+            passable[y0:y1, x0:x1] = rng.random((y1 - y0, x1 - x0)) > 0.4
+            solver.update(passable, y0, y1, x0, x1)
+            ys, xs = np.nonzero(passable)
+            seed = [(int(ys[0]), int(xs[0]), 0.0)]
+            np.testing.assert_array_equal(solver.field(passable, seed, RES), Reachability(k).field(passable, seed, RES))

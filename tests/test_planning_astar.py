@@ -37,7 +37,7 @@ def centre(iy: int, ix: int, res: float = RES) -> tuple[float, float]:
 
 
 def dijkstra(lethal: np.ndarray, cost: np.ndarray, lut: np.ndarray, start, goal) -> float:
-    """Plain heapq Dijkstra over the same move model (8-connected, no corner squeezing); cost in cells."""
+    """Plain heapq Dijkstra over the same move model (8-connected, diagonal squeezes allowed); cost in cells."""
     h, w = lethal.shape
 
     def ok(y, x):
@@ -55,8 +55,6 @@ def dijkstra(lethal: np.ndarray, cost: np.ndarray, lut: np.ndarray, start, goal)
             for dx in (-1, 0, 1):
                 ny, nx = y + dy, x + dx
                 if (dy, dx) == (0, 0) or not ok(ny, nx):
-                    continue
-                if dy and dx and not (ok(y, nx) and ok(ny, x)):
                     continue
                 nd = d + (math.sqrt(2.0) if dy and dx else 1.0) * lut[cost[ny, nx]]
                 if nd < best.get((ny, nx), math.inf):
@@ -106,9 +104,10 @@ def test_known_shortest_path_around_a_wall():
     cost = np.zeros((20, 20), np.uint8)
     cost[lethal] = 254
     path = plan(raw_snapshot(lethal, cost), centre(2, 2), centre(2, 18), PlannerConfig(prune=False))
-    # optimal: (2,2) -> (16,9) is 7 diagonal + 7 straight moves; (16,9) -> (16,10) -> (16,11) must be straight
-    # (no diagonal past the wall's end corner); then the mirror image down to (2,18): 14*sqrt2 + 16 cells.
-    assert path.extra["cost_m"] == pytest.approx((14 * math.sqrt(2) + 16) * RES, rel=1e-6)
+    # optimal: (2,2) -> (15,9) is 7 diagonal + 6 straight moves; (15,9) -> (16,10) -> (15,11) squeeze diagonally
+    # past the lethal column's end (the shared connectivity rule: lethal cells are inflation, not walls); then the
+    # mirror image down to (2,18): 16*sqrt2 + 12 cells.
+    assert path.extra["cost_m"] == pytest.approx((16 * math.sqrt(2) + 12) * RES, rel=1e-6)
     ys = np.floor(path.xy_m[:, 1] / RES)
     assert ys.max() >= 16
 

@@ -86,6 +86,7 @@ class MappingConfig:
     unknown_is_lethal: bool = False       # planners decide unknown themselves from tri/cost; True marks it lethal
     reach_seed_radius_m: float = 0.35     # if the robot's cell is not passable, seed reach from the nearest one
     reach_coarsen: int = 2                # reachability on 2x2 blocks (0.1 m): 4x faster, +-0.1 m; 1 = exact
+                                          # distances (connectivity is exact either way; only 1 or 2)
     max_pose_extrapolation_s: float = 0.15   # scans newer than the last odometry pose by more than this: skipped
     projection: ProjectionConfig = field(default_factory=ProjectionConfig)
     boundary: BoundaryConfig = field(default_factory=BoundaryConfig)
@@ -93,8 +94,8 @@ class MappingConfig:
     def __post_init__(self) -> None:
         for name in ("resolution_m", "initial_size_m", "grow_margin_m"):
             positive(name, getattr(self, name))
-        if self.reach_coarsen < 1:
-            raise ValueError("reach_coarsen must be >= 1")
+        if self.reach_coarsen not in (1, 2):
+            raise ValueError("reach_coarsen must be 1 or 2")
         if self.inflation_margin_m < 0:
             raise ValueError("inflation_margin_m must be >= 0")
         probs = (self.p_clamp_min, self.p_miss, self.p_free, self.p_occupied, self.p_hit, self.p_clamp_max)

@@ -1,5 +1,14 @@
 """Reachability: path distance (m) from the robot over passable cells (FREE and not lethal), inf elsewhere.
 
+The connectivity rule (the one A*, this field, the goal adapter and the explorers' view points share; A* in
+``runtime/planning/kernels.py`` and ``snap_to_reach`` only read it back): passable cells are 8-connected, and a
+diagonal step between two passable cells is allowed even where both cells beside it are lethal (a "squeeze").
+Lethal cells are inflated obstacles, never walls: a squeeze runs between two inflation discs that touch at a cell
+corner, at least ``lethal_m`` minus half a cell diagonal from any occupied cell, and is exactly what a doorway or
+corridor rotated against the grid and a few centimetres wider than the robot looks like on a 5 cm grid (its
+passable cells form a diagonal staircase). Refusing squeezes there made half of some houses unreachable on paper
+while the footprint fits; the controller, which checks the exact rectangle, is the judge of the last centimetres.
+
 Exact 8-connected Dijkstra in numba. With only two edge weights (orthogonal 12 units, diagonal 17 units, so
 diagonal/orthogonal = 1.4167 vs sqrt(2): at most 0.2 % long) Dijkstra needs no heap: two FIFO queues, one per
 weight, each stay sorted by distance because cells leave in distance order, so popping the smaller head is exact
@@ -7,15 +16,17 @@ weight, each stay sorted by distance because cells leave in distance order, so p
 one-cell impassable border, so the inner loop has no bounds checks; its distance buffer is reused, and the pass
 that writes the output resets it on the way.
 
-A diagonal step is allowed only when both orthogonal cells beside it are passable (no corner cutting), so a
-finite reach is a path under either planner convention.
-
-Coarsening (``coarsen`` = k > 1, the map stage uses 2): the search runs on k x k blocks, a block passable when any
-of its cells is, and every passable fine cell gets its block's distance. That is 4x fewer cells for k = 2 (a
-half-explored 800 x 800 grid has ~10^5 passable cells: ~2 ms exact, ~0.5 ms coarse here); distances are then
-block-centre to block-centre (within about one block, 0.1 m, of the fine value). "Any" cannot leak through
-obstacles, because lethal regions are at least twice the inscribed radius thick; it keeps every passage the
-fine grid has. It can bridge an unknown sliver at most 2k-2 cells thick between free cells.
+Coarsening (``coarsen`` = 2, what the map stage uses): the search runs on 2 x 2 blocks and every passable fine cell
+gets its block's distance (block-centre to block-centre, within about one block, 0.1 m, of the fine value): 4x fewer
+cells (a half-explored 800 x 800 grid has ~10^5 passable cells: ~2 ms exact, ~0.5 ms coarse here). Connectivity
+stays exactly the fine grid's: the passable cells of a 2 x 2 block are always 8-adjacent to each other (one
+component per block), and two blocks are joined only where two of their cells are 8-adjacent across the shared
+side or corner -- a side step needs a passable cell on each side of the shared edge, a corner step needs both
+corner cells. Each block keeps a 4-bit mask of its passable cells and one bit per allowed step, refreshed with the
+blocks a map update touched (and the ring around them), so the search loop reads one byte per settled block. So a finite reach is exactly a
+cell A* can plan to, however the blocks fall (the old "block passable if any cell is" rule bridged unknown slivers
+and squeezes A* refused: goals with reach 3 m that A* could not find). Larger blocks would lose that guarantee
+(a 3 x 3 block's cells can form two components) and are refused.
 
 numba, not OpenCV: OpenCV has no geodesic distance transform over a mask, and the loop is hot and simple.
 """
@@ -33,12 +44,20 @@ BLOCKED = -1              # impassable: no step ever lowers it, so the inner loo
 _QUEUE_BITS = 16          # 65,536 pending entries per queue; grown (and the call repeated) if a wavefront exceeds it
 
 
+# block cell-mask bits: which cells of a 2 x 2 block are passable (a coarsen=1 passable cell sets all four)
+_LL, _LR, _UL, _UR = 1, 2, 4, 8          # lower-left (low iy, low ix), lower-right, upper-left, upper-right
+_LEFT, _RIGHT, _LOW, _UP = _LL | _UL, _LR | _UR, _LL | _LR, _UL | _UR
+# block edge bits: the steps to the eight neighbour blocks the cells allow (W = -x, S = -y)
+_W, _E, _S, _N, _SW, _SE, _NW, _NE = 1, 2, 4, 8, 16, 32, 64, 128
+
+
 @numba.njit(cache=True, nogil=True)
-def _dijkstra(dist, w, seeds, seed_units, q0, q1, mask, span):  # pragma: no cover - compiled
+def _dijkstra(dist, edges, w, seeds, seed_units, q0, q1, mask, span):  # pragma: no cover - compiled
     """``dist``: flat int32 over a grid with a BLOCKED 1-cell border, row length ``w``, INF on passable cells on
-    entry. ``q0`` / ``q1`` are the orthogonal / diagonal queues; an entry packs (distance << 32 | cell) in one
-    int64, so comparing entries compares distances. The smallest and largest settled index go to ``span``.
-    Returns the settled count, or -1 on queue overflow."""
+    entry; ``edges``: per block, one bit per allowed step (``_edges``), same layout. ``q0`` / ``q1`` are the
+    orthogonal / diagonal queues; an entry packs (distance << 32 | cell) in one int64, so comparing entries compares
+    distances. The smallest and largest settled index go to ``span``. Returns the settled count, or -1 on queue
+    overflow."""
     h0 = 0
     t0 = 0
     h1 = 0
@@ -74,44 +93,40 @@ def _dijkstra(dist, w, seeds, seed_units, q0, q1, mask, span):  # pragma: no cov
         n += 1
         lo = min(lo, c)
         hi = max(hi, c)
-        dl = dist[c - 1]
-        dr = dist[c + 1]
-        dd = dist[c - w]
-        du = dist[c + w]
+        ec = edges[c]
         dn = d + 12
         e = np.int64(dn) << 32
-        if dn < dl:
+        if (ec & _W) and dn < dist[c - 1]:
             dist[c - 1] = dn
             q0[t0 & mask] = e | (c - 1)
             t0 += 1
-        if dn < dr:
+        if (ec & _E) and dn < dist[c + 1]:
             dist[c + 1] = dn
             q0[t0 & mask] = e | (c + 1)
             t0 += 1
-        if dn < dd:
+        if (ec & _S) and dn < dist[c - w]:
             dist[c - w] = dn
             q0[t0 & mask] = e | (c - w)
             t0 += 1
-        if dn < du:
+        if (ec & _N) and dn < dist[c + w]:
             dist[c + w] = dn
             q0[t0 & mask] = e | (c + w)
             t0 += 1
         dg = d + 17
         e = np.int64(dg) << 32
-        # diagonals only between two passable orthogonal neighbours (no corner cutting)
-        if dl >= 0 and dd >= 0 and dg < dist[c - w - 1]:
+        if (ec & _SW) and dg < dist[c - w - 1]:
             dist[c - w - 1] = dg
             q1[t1 & mask] = e | (c - w - 1)
             t1 += 1
-        if dr >= 0 and dd >= 0 and dg < dist[c - w + 1]:
+        if (ec & _SE) and dg < dist[c - w + 1]:
             dist[c - w + 1] = dg
             q1[t1 & mask] = e | (c - w + 1)
             t1 += 1
-        if dl >= 0 and du >= 0 and dg < dist[c + w - 1]:
+        if (ec & _NW) and dg < dist[c + w - 1]:
             dist[c + w - 1] = dg
             q1[t1 & mask] = e | (c + w - 1)
             t1 += 1
-        if dr >= 0 and du >= 0 and dg < dist[c + w + 1]:
+        if (ec & _NE) and dg < dist[c + w + 1]:
             dist[c + w + 1] = dg
             q1[t1 & mask] = e | (c + w + 1)
             t1 += 1
@@ -121,17 +136,56 @@ def _dijkstra(dist, w, seeds, seed_units, q0, q1, mask, span):  # pragma: no cov
 
 
 @numba.njit(cache=True, nogil=True)
-def _coarsen_into(passable, k, dist, wp, y0, y1, x0, x1):  # pragma: no cover - compiled
-    """Block (cy, cx) in [y0, y1) x [x0, x1): INF if any of its k x k cells is passable, else BLOCKED."""
+def _coarsen_into(passable, k, dist, m, edges, wp, y0, y1, x0, x1):  # pragma: no cover - compiled
+    """Blocks (cy, cx) in [y0, y1) x [x0, x1) (k = 1 or 2): cell mask ``m``, and INF if any of their cells is
+    passable, else BLOCKED; then the edge bits of those blocks and of the ring around them (their steps changed)."""
     h, w = passable.shape
+    ch = (h + k - 1) // k
+    cw = (w + k - 1) // k
     for cy in range(y0, y1):
         for cx in range(x0, x1):
-            v = -1
-            for yy in range(cy * k, min(cy * k + k, h)):
-                for xx in range(cx * k, min(cx * k + k, w)):
-                    if passable[yy, xx]:
-                        v = 2147483647
-            dist[(cy + 1) * wp + cx + 1] = v
+            bits = 0
+            if k == 1:
+                if passable[cy, cx]:
+                    bits = _LL | _LR | _UL | _UR
+            else:
+                yy = 2 * cy
+                xx = 2 * cx
+                if passable[yy, xx]:
+                    bits |= _LL
+                if xx + 1 < w and passable[yy, xx + 1]:
+                    bits |= _LR
+                if yy + 1 < h and passable[yy + 1, xx]:
+                    bits |= _UL
+                if yy + 1 < h and xx + 1 < w and passable[yy + 1, xx + 1]:
+                    bits |= _UR
+            i = (cy + 1) * wp + cx + 1
+            m[i] = bits
+            dist[i] = 2147483647 if bits else -1
+    for cy in range(max(y0 - 1, 0), min(y1 + 1, ch)):
+        for cx in range(max(x0 - 1, 0), min(x1 + 1, cw)):
+            c = (cy + 1) * wp + cx + 1
+            mc = m[c]
+            e = 0
+            if mc:
+                if (mc & _LEFT) and (m[c - 1] & _RIGHT):
+                    e |= _W
+                if (mc & _RIGHT) and (m[c + 1] & _LEFT):
+                    e |= _E
+                if (mc & _LOW) and (m[c - wp] & _UP):
+                    e |= _S
+                if (mc & _UP) and (m[c + wp] & _LOW):
+                    e |= _N
+                # diagonals through the shared corner: both corner cells passable (squeezes included)
+                if (mc & _LL) and (m[c - wp - 1] & _UR):
+                    e |= _SW
+                if (mc & _LR) and (m[c - wp + 1] & _UL):
+                    e |= _SE
+                if (mc & _UL) and (m[c + wp - 1] & _LR):
+                    e |= _NW
+                if (mc & _UR) and (m[c + wp + 1] & _LL):
+                    e |= _NE
+            edges[c] = e
 
 
 @numba.njit(cache=True, nogil=True, fastmath=True)
@@ -168,8 +222,8 @@ class Reachability:
     it with ``update(passable, box)`` (or ``rebuild``) so only changed blocks are recomputed."""
 
     def __init__(self, coarsen: int = 1) -> None:
-        if coarsen < 1:
-            raise ValueError("coarsen must be >= 1")
+        if coarsen not in (1, 2):
+            raise ValueError("coarsen must be 1 or 2 (larger blocks would not keep the fine grid's connectivity)")
         self.coarsen = coarsen
         self._bits = _QUEUE_BITS
         self._alloc_queues()
@@ -185,7 +239,9 @@ class Reachability:
         ch, cw = -(-h // k), -(-w // k)
         self._wp = cw + 2
         self._dist = np.full((ch + 2) * (cw + 2), BLOCKED, dtype=np.int32)
-        _coarsen_into(passable, k, self._dist, self._wp, 0, ch, 0, cw)
+        self._mask = np.zeros((ch + 2) * (cw + 2), dtype=np.uint8)
+        self._edges = np.zeros((ch + 2) * (cw + 2), dtype=np.uint8)
+        _coarsen_into(passable, k, self._dist, self._mask, self._edges, self._wp, 0, ch, 0, cw)
         self._fine_shape = (h, w)
 
     def update(self, passable: np.ndarray, y0: int, y1: int, x0: int, x1: int) -> None:
@@ -196,7 +252,8 @@ class Reachability:
         if y1 <= y0 or x1 <= x0:
             return
         k = self.coarsen
-        _coarsen_into(passable, k, self._dist, self._wp, y0 // k, -(-y1 // k), x0 // k, -(-x1 // k))
+        _coarsen_into(passable, k, self._dist, self._mask, self._edges, self._wp, y0 // k, -(-y1 // k), x0 // k,
+                      -(-x1 // k))
 
     def field(self, passable: np.ndarray, seeds: list[tuple[int, int, float]], resolution_m: float) -> np.ndarray:
         """float32 path distance (m) from the nearest seed (iy, ix, start distance m) over ``passable``.
@@ -212,7 +269,8 @@ class Reachability:
         seed_units = np.array([math.floor(d / unit_m) for _, _, d in ok], dtype=np.int32)
         while True:
             span = np.array([np.iinfo(np.int64).max, -1], dtype=np.int64)
-            n = _dijkstra(self._dist, wp, flat_seeds, seed_units, self._q0, self._q1, (1 << self._bits) - 1, span)
+            n = _dijkstra(self._dist, self._edges, wp, flat_seeds, seed_units, self._q0, self._q1,
+                          (1 << self._bits) - 1, span)
             if n >= 0:
                 break
             self.rebuild(passable)    # an overflow leaves labels outside the settled span: start clean

@@ -6,8 +6,10 @@ closes ~10^5 nodes; interpreted Python would take seconds. Heap helpers are ``in
 update). Everything works on flat cell indices ``iy * width + ix``.
 
 Passability: a cell is a wall when ``lethal`` is set or ``lut[cost]`` is inf; otherwise entering it costs the step
-length (1 or sqrt 2) times ``lut[cost]`` (>= 1). A diagonal step needs both orthogonal neighbours passable, so a
-path never squeezes between two walls touching at a corner.
+length (1 or sqrt 2) times ``lut[cost]`` (>= 1). Moves are 8-connected and a diagonal step is allowed between two
+passable cells whatever the cells beside it are: the connectivity rule every reachability user shares, stated
+with its reasons in ``runtime/mapping/reachability.py`` (the map stage's ``reach_m`` is finite exactly where this
+search can go).
 """
 from __future__ import annotations
 
@@ -101,20 +103,7 @@ def search(mult, wp, goal, h_weight, g, parent, state, hkey, hcell, pos, size_bo
             size_box[0] = size
             return FOUND, done
         g_cur = g[cur]
-        # a diagonal step needs both orthogonal neighbours passable (no squeezing past a corner)
-        open_e = mult[cur + 1] < math.inf
-        open_w = mult[cur - 1] < math.inf
-        open_n = mult[cur + wp] < math.inf
-        open_s = mult[cur - wp] < math.inf
         for k in range(8):
-            if k == 4 and not (open_e and open_n):
-                continue
-            if k == 5 and not (open_w and open_n):
-                continue
-            if k == 6 and not (open_e and open_s):
-                continue
-            if k == 7 and not (open_w and open_s):
-                continue
             n = cur + offsets[k]
             m = mult[n]
             if m == math.inf or state[n] == 2:
@@ -169,7 +158,8 @@ def segment_clear(lethal, cost, lut, y0, x0, y1, x1, max_mult):  # pragma: no co
     """True if every cell the centre-to-centre segment touches is passable with multiplier <= ``max_mult``.
 
     Supercover walk in exact integer arithmetic: where the segment passes through a cell corner, both side
-    cells are checked (the same no-corner-squeezing rule as the search).
+    cells are checked. Stricter than the search, which may squeeze diagonally between two lethal cells: a shortcut
+    never adds a squeeze the search did not take (pruning then keeps the cells on either side of it).
     """
     adx = abs(x1 - x0)
     ady = abs(y1 - y0)
