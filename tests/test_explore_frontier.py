@@ -288,3 +288,19 @@ def test_the_goal_is_kept_while_its_frontier_remains_when_the_frontier_changes_s
     longer = tri.copy()
     longer[40:50, 10:16] = UNKNOWN                                # the left frontier changes shape: its centre moves
     assert e.step(snapshot(longer, (7.2, 1.5)), 1.5, 0.5) is None and e.last.status == "keep"
+
+
+def test_a_frontier_only_the_raw_mask_sees_is_explored_not_declared_done():
+    # The end of a fan of beams, as on a rotated grid: the known room ends in a one-cell unknown sliver, a
+    # one-cell free fringe beyond it, then unknown space. The opening removes both the sliver and the fringe, so the
+    # denoised pipeline sees no frontier at all; the explorer must retry without the opening, not stop.
+    tri = grid(80, 200, OCCUPIED)
+    tri[5:75, 5:195] = FREE
+    tri[5:75, 120] = UNKNOWN                     # the sliver between diverging beams
+    tri[5:75, 122:195] = UNKNOWN                 # the unexplored rest, beyond the one-cell fringe at column 121
+    snap = snapshot(tri, (2.0, 2.0))
+    assert not rescue(snap, FrontierConfig()).reachable.any()
+    assert not rescue(snap, FrontierConfig(), base="free").reachable.any()
+    step = FrontierExplorer(ExploreConfig()).step(snap, 0.0, 0.0)
+    assert isinstance(step, Goal)
+    assert step.x_m > 5.0                        # towards the sliver (x = 6 m), not anywhere in the room

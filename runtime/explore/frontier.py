@@ -1,8 +1,11 @@
 """Ours: the frontier-rescue explorer (``frontier``), the paper's rescue pipeline (``rescue.py``) with the memory a
 real robot needs around it.
 
-- Frontiers on the inflated grid first; when none of them is reachable, the fallback on every free cell
-  (``narrow_fallback``; pockets behind openings narrower than the robot, looked at from a reachable cell).
+- Frontiers on the inflated grid first (denoised, the paper's pipeline); when none of them is reachable, the same
+  without the denoising opening (a frontier one cell wide along a rotated wall or at the end of a fan of beams is
+  what the opening removes first: on two dev maps that ended exploration at 33 % and 44 % with ``no_frontier``),
+  and then the fallback on every free cell (``narrow_fallback``; pockets behind openings narrower than the robot,
+  looked at from a reachable cell).
 - Blacklist: a goal reported ``failed`` (the planner/controller could not get there) excludes every candidate
   within ``blacklist_radius_m``. A ``preempted`` goal is never a failure. A ``reached`` goal marks its
   surroundings visited (``visited_radius_m``): a frontier still there is a pocket the sensor cannot see from
@@ -16,6 +19,8 @@ real robot needs around it.
   A step with nothing reachable at all (the robot inside the inflation, or no map yet) waits instead of ending.
 """
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 
@@ -37,6 +42,7 @@ class FrontierExplorer:
     def __init__(self, config: ExploreConfig | None = None, rng_seed: int = 0) -> None:
         self.config = config or ExploreConfig()
         self._cfg = self.config.frontier
+        self._raw = dataclasses.replace(self._cfg, denoise_cells=0)     # the retry without the opening
         self.blacklist = RadiusBlacklist(self._cfg.blacklist_radius_m)
         self.visited = RadiusBlacklist(self._cfg.visited_radius_m)
         self._adapter = GoalAdapter(self.config.adapter)
@@ -87,6 +93,8 @@ class FrontierExplorer:
         self._plan_now = False
         self._last_plan_s = now_s
         result = rescue(snapshot, self._cfg)
+        if not result.reachable.any() and self._cfg.denoise_cells > 1:
+            result = rescue(snapshot, self._raw)                 # thin frontiers the opening removed
         if not result.reachable.any() and self._cfg.narrow_fallback:
             result = rescue(snapshot, self._cfg, base="free")     # pockets behind openings narrower than the robot
         self.last_result = result
