@@ -1,5 +1,14 @@
 """Scout-Mini protocol V2 frames <-> SI values, through cantools and ``scout_mini.dbc``.
 
+The DBC is the only source of the layouts. cantools is the reference path for every frame; for the messages whose
+signals are all byte-aligned big-endian integers of 8, 16 or 32 bits (0x111, 0x211, 0x221, 0x311 and most others:
+the 50 Hz control and feedback traffic), a ``StructLayout`` derived from cantools' own message object at load time
+packs and unpacks them with one precompiled ``struct`` call, using the very conversion objects, range limits and
+choice tables cantools uses, so the bytes and values are the same (tests compare the two paths on random values of
+every such frame). Anything the fast path does not take for granted -- an unknown signal name, a value outside its
+range, a non-numeric value, a short or odd frame -- goes through cantools, which raises exactly what it always did.
+``ScoutCodec(fast=False)`` uses cantools alone.
+
 Decoding never raises: a frame that cannot be decoded comes back as a ``Rejected`` with a reason from ``REASONS``
 (counted by the caller). Protocol V1 frames are recognised by id and rejected as "protocol V1 base, not
 supported" instead of being misdecoded (V1 reuses 0x211 for something else, so once a V1-only id has been seen
@@ -9,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import math
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Union
@@ -83,12 +93,93 @@ def _load_dbc(path: str) -> cantools.database.Database:
     return cantools.database.load_file(path, strict=True)
 
 
-class ScoutCodec:
-    """Encode/decode through the DBC. One instance per stream: it remembers whether a V1 base was seen."""
+_STRUCT_CODES = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h", (32, False): "I",
+                 (32, True): "i"}
+_FALLBACK = (ArithmeticError, TypeError, ValueError, struct.error)   # let cantools decide (and raise) instead
+_NUMERIC = (float, int, bool)          # exactly these types; anything else (numpy scalars, names) goes to cantools
 
-    def __init__(self, dbc_path: Path = DBC_PATH) -> None:
+
+class StructLayout:
+    """One DBC message as a precompiled ``struct`` format, or ``None`` from ``of`` when its layout is not plain
+    byte-aligned big-endian integers. Values go through the signal's own cantools conversion object."""
+
+    def __init__(self, message, fmt: str, signals: list, order: tuple[str, ...]) -> None:
+        self.message = message
+        self.struct = struct.Struct(fmt)
+        self.names = tuple(s.name for s in signals)      # in byte order, as packed
+        self._name_set = frozenset(self.names)
+        self._order = order                               # cantools' order, for the decoded dict
+        # per signal: cantools' own conversion methods and its strict range check, precomputed with its own
+        # expression (Message._assert_signal_values_valid: limits widened by scale * 1e-6, choices exempt)
+        self._encoders = tuple((s.name, s.conversion.numeric_scaled_to_raw,
+                                None if s.minimum is None else s.minimum - abs(s.conversion.scale) * 1e-6,
+                                None if s.maximum is None else s.maximum + abs(s.conversion.scale) * 1e-6,
+                                s.conversion.choices or None) for s in signals)
+        self._decoders = tuple((s.name, s.conversion.raw_to_scaled) for s in signals)
+
+    @classmethod
+    def of(cls, message) -> "StructLayout | None":
+        if message.is_container or message.is_multiplexed() or message.length != 8:
+            return None
+        ordered = message._codecs["signals"]          # cantools' own signal order: the decoded dict's order
+        by_byte = {}
+        for s in ordered:
+            code = _STRUCT_CODES.get((s.length, bool(s.is_signed)))
+            if s.byte_order != "big_endian" or s.conversion.is_float or code is None or s.start % 8 != 7:
+                return None
+            by_byte[s.start // 8] = (s, code)
+        fmt, pos = ">", 0
+        for byte in sorted(by_byte):
+            s, code = by_byte[byte]
+            if byte < pos:
+                return None                              # overlapping signals
+            fmt += "x" * (byte - pos) + code
+            pos = byte + s.length // 8
+        if pos > message.length:
+            return None
+        fmt += "x" * (message.length - pos)
+        return cls(message, fmt, [by_byte[b][0] for b in sorted(by_byte)], tuple(s.name for s in ordered))
+
+    def encode(self, signals: dict) -> bytes | None:
+        """The frame's bytes, or None where cantools must decide (it then raises or encodes, as it always has).
+        Signals left out are 0, as in ``ScoutCodec.encode``."""
+        if not self._name_set.issuperset(signals):
+            return None
+        raws = []
+        try:
+            for name, to_raw, lo, hi, choices in self._encoders:
+                value = signals.get(name, 0)
+                if type(value) not in _NUMERIC:
+                    return None
+                raw = to_raw(value)
+                if ((lo is not None and value < lo) or (hi is not None and value > hi)) \
+                        and not (choices and raw in choices):
+                    return None
+                raws.append(raw)
+            return self.struct.pack(*raws)
+        except _FALLBACK:
+            return None
+
+    def decode(self, data: bytes) -> dict:
+        """Scaled values, in cantools' order, for exactly ``message.length`` bytes."""
+        values = {name: to_scaled(raw, False) for (name, to_scaled), raw in zip(self._decoders,
+                                                                                self.struct.unpack(data))}
+        return values if self._order == self.names else {name: values[name] for name in self._order}
+
+
+@functools.lru_cache(maxsize=4)
+def _layouts(path: str) -> dict[int, StructLayout]:
+    return {m.frame_id: layout for m in _load_dbc(path).messages if (layout := StructLayout.of(m)) is not None}
+
+
+class ScoutCodec:
+    """Encode/decode through the DBC. One instance per stream: it remembers whether a V1 base was seen.
+    ``fast`` (default): the precompiled struct path for the messages that allow it (see the module docstring)."""
+
+    def __init__(self, dbc_path: Path = DBC_PATH, fast: bool = True) -> None:
         self.db = _load_dbc(str(dbc_path))
         self._by_id = {m.frame_id: m for m in self.db.messages}
+        self._fast = _layouts(str(dbc_path)) if fast else {}
         self.v1_seen = False
 
     def message_name(self, frame_id: int) -> str | None:
@@ -120,6 +211,10 @@ class ScoutCodec:
         if m is None:
             return Rejected(fid, "unknown_id", "unknown id")
         data = bytes(msg.data or b"")
+        if len(data) == m.length and msg.dlc == m.length:
+            layout = self._fast.get(fid)
+            if layout is not None:
+                return Decoded(fid, m.name, layout.decode(data))
         min_len = _SHORT_OK.get(fid, m.length)
         if not (min_len <= len(data) <= m.length) or msg.dlc != len(data):
             return Rejected(fid, "wrong_dlc", f"wrong length {len(data)} (expected {m.length})")
@@ -132,12 +227,23 @@ class ScoutCodec:
     # --- encoding -------------------------------------------------------------------------------------------
     def encode(self, frame_id: int, signals: dict, *, timestamp: float = 0.0) -> can.Message:
         """A V2 frame from SI values; signals left out are 0. Out-of-range values raise (cantools strict)."""
+        layout = self._fast.get(frame_id)
+        data = layout.encode(signals) if layout is not None else None
+        if data is None:
+            data = self.encode_reference(frame_id, signals)
+        return can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, is_rx=False,
+                           timestamp=timestamp)
+
+    def encode_reference(self, frame_id: int, signals: dict) -> bytes:
+        """The frame's bytes through cantools alone (strict): the reference the fast path must equal."""
         m = self._by_id[frame_id]
         values = {s.name: 0 for s in m.signals}
         values.update(signals)
-        data = m.encode(values, strict=True)
-        return can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, is_rx=False,
-                           timestamp=timestamp)
+        return m.encode(values, strict=True)
+
+    def decode_reference(self, frame_id: int, data: bytes) -> dict:
+        """Scaled values through cantools alone, for exactly the message's length of bytes."""
+        return dict(self._by_id[frame_id].decode(data, decode_choices=False, scaling=True))
 
     def motion_command(self, v_mps: float, omega_radps: float, *, timestamp: float = 0.0) -> can.Message:
         if not (math.isfinite(v_mps) and math.isfinite(omega_radps)):

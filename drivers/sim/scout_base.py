@@ -90,6 +90,8 @@ class SimulatedScoutBase:
         self._odo_m = list(config.odometer_start_m)
         self._count = 0
         self._next = {c.SYSTEM_STATE: start_s, c.MOTION_STATE: start_s, c.ODOMETRY: start_s}
+        self._periods = ((c.SYSTEM_STATE, config.system_state_period_s), (c.MOTION_STATE, config.motion_state_period_s),
+                         (c.ODOMETRY, config.odometry_period_s))          # feedback ids in emission order
 
     # --- hooks for the world --------------------------------------------------------------------------------
     @property
@@ -193,13 +195,12 @@ class SimulatedScoutBase:
         self.yaw_travel_rad += dyaw
 
     def _emit_due(self, t: float) -> None:
-        cfg = self.config
-        periods = {c.SYSTEM_STATE: cfg.system_state_period_s, c.MOTION_STATE: cfg.motion_state_period_s,
-                   c.ODOMETRY: cfg.odometry_period_s}
-        for fid, period in periods.items():
-            if t + 1e-9 < self._next[fid]:
+        due = self._next
+        for fid, period in self._periods:
+            at = due[fid]
+            if t + 1e-9 < at:
                 continue
-            self._next[fid] = t + period if t - self._next[fid] > period else self._next[fid] + period
+            due[fid] = t + period if t - at > period else at + period
             self.bus.send(self._frame(fid, t))
 
     def _frame(self, fid: int, t: float) -> can.Message:

@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from runtime.mapping.mapio import FREE, MapFile, MapFileError, load_map
@@ -128,6 +129,23 @@ class World:
         iy1 = math.floor((y_m + corner_dy - g.origin_y_m) / res)
         if ix0 < 0 or iy0 < 0 or ix1 >= w or iy1 >= h:
             return True                       # the map's edge is as good as a wall: nothing is known beyond
+        return bool(_overlaps(self.blocked, ix0, iy0, ix1, iy1, g.origin_x_m, g.origin_y_m, res, x_m, y_m, c, s,
+                              half_l, half_w, half_c, corner_dx, corner_dy))
+
+    def collides_reference(self, x_m: float, y_m: float, yaw_rad: float) -> bool:
+        """``collides`` in numpy, as it was first written (the compiled test must agree with it everywhere)."""
+        g, res = self.grid, self.grid.resolution_m
+        h, w = self.blocked.shape
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        half_l, half_w, half_c = 0.5 * self.robot.length_m, 0.5 * self.robot.width_m, 0.5 * res
+        corner_dx = half_l * abs(c) + half_w * abs(s)
+        corner_dy = half_l * abs(s) + half_w * abs(c)
+        ix0 = math.floor((x_m - corner_dx - g.origin_x_m) / res)
+        iy0 = math.floor((y_m - corner_dy - g.origin_y_m) / res)
+        ix1 = math.floor((x_m + corner_dx - g.origin_x_m) / res)
+        iy1 = math.floor((y_m + corner_dy - g.origin_y_m) / res)
+        if ix0 < 0 or iy0 < 0 or ix1 >= w or iy1 >= h:
+            return True
         iy, ix = np.nonzero(self.blocked[iy0:iy1 + 1, ix0:ix1 + 1])
         if iy.size == 0:
             return False
@@ -153,3 +171,21 @@ class World:
         self.pose = (float(x_m), float(y_m), math.remainder(float(yaw_rad), 2.0 * math.pi))
         self.history.append(t_s, self.pose)
         return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _overlaps(blocked, ix0, iy0, ix1, iy1, ox, oy, res, x, y, c, s, half_l, half_w, half_c, corner_dx,
+              corner_dy):  # pragma: no cover - compiled
+    """The separating-axis test of ``World.collides`` cell by cell, with numpy's arithmetic per cell: True at
+    the first wall cell no axis separates from the rectangle."""
+    cell_r = half_c * (abs(c) + abs(s))
+    for iy in range(iy0, iy1 + 1):
+        cy = oy + (iy + 0.5) * res - y
+        for ix in range(ix0, ix1 + 1):
+            if not blocked[iy, ix]:
+                continue
+            cx = ox + (ix + 0.5) * res - x
+            if not (abs(c * cx + s * cy) > half_l + cell_r or abs(-s * cx + c * cy) > half_w + cell_r
+                    or abs(cx) > half_c + corner_dx or abs(cy) > half_c + corner_dy):
+                return True
+    return False

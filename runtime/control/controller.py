@@ -32,7 +32,7 @@ from .critics import (CriticContext, ForwardPreferenceCritic, GoalDistanceCritic
                       ObstacleClearanceCritic, OscillationCritic, PaddingEscapeCritic, PathAlignmentCritic)
 from .dwa import Rollouts, VelocityWindow, sample_velocities, velocity_window
 from .footprint import ObstacleWindow, clear_padding, count_hits, scan_rollouts
-from .local_path import LocalPath, resample
+from .local_path import DensePath, resample
 from .ramp import RampedTrajectoryGenerator
 
 COLLISION = "collision"
@@ -115,7 +115,7 @@ class DwaController:
         pad = config.footprint_padding_m
         self.padding_levels_m = config.padding_levels_m()
         self.veto_names = ("", COLLISION, ROTATION_BLOCKED, START_IN_COLLISION) + tuple(c.name for c in self.critics)
-        self._dense: tuple[Path, np.ndarray] | None = None     # the resampled path, kept while it is the same
+        self._dense: tuple[Path, DensePath] | None = None      # the resampled path, kept while it is the same
         self._window: tuple | None = None                       # (snapshot, x, y, radius, ObstacleWindow)
         self.half_length_m = 0.5 * robot.length_m + pad       # nominal padded half-extents
         self.half_width_m = 0.5 * robot.width_m + pad
@@ -221,9 +221,7 @@ class DwaController:
             return out
         j = min(int(np.searchsorted(rollouts.t_s, braking_s)), len(rollouts.t_s) - 1)
         rows = np.flatnonzero(in_place)
-        xs, ys = rollouts.x_m[rows, j], rollouts.y_m[rows, j]
-        for k in rows[~obstacles.far_from_obstacles(xs, ys, radius)]:      # the rest need the exact test
-            out[k] = not obstacles.circle_clear(float(rollouts.x_m[k, j]), float(rollouts.y_m[k, j]), radius)
+        out[rows] = obstacles.circles_blocked(rollouts.x_m[rows, j], rollouts.y_m[rows, j], radius)
         return out
 
     def _context(self, snapshot: MapSnapshot, pose: Pose2D, velocity: tuple[float, float], path: Path,
@@ -238,8 +236,8 @@ class DwaController:
             padding_hits[rows] = count_hits(obstacles, rollouts.x_m, rollouts.y_m, rollouts.yaw_rad, rows,
                                             self.half_length_m, self.half_width_m)
         if self._dense is None or self._dense[0] is not path:
-            self._dense = (path, resample(path.xy_m, cfg.path_spacing_m))
-        local = LocalPath.from_dense(self._dense[1], pose.x_m, pose.y_m, cfg.lookahead_m, cfg.path_spacing_m)
+            self._dense = (path, DensePath(resample(path.xy_m, cfg.path_spacing_m)))
+        local = self._dense[1].local(pose.x_m, pose.y_m, cfg.lookahead_m, cfg.path_spacing_m)
         return CriticContext(rollouts=rollouts, pose=pose, velocity=velocity, obstacle_dist_m=scan.dist_m,
                              local_path=local, robot=self.robot, now_s=now, pose_cost=scan.cost,
                              padding_hits=padding_hits, start_dist_m=obstacles.distance_at(pose.x_m, pose.y_m))

@@ -56,11 +56,58 @@ def _axis(lo: float, hi: float, n: int, current: float) -> np.ndarray:
     return np.unique(np.array([0.0 if abs(x) < ZERO_SNAP else x for x in values]))
 
 
+@numba.njit(cache=True, nogil=True)
+def _axis_compiled(lo, hi, n, current):  # pragma: no cover - compiled
+    """``_axis`` for finite inputs: the same sums and quotients, sorted and de-duplicated."""
+    values = np.empty(n + 2)
+    m = 0
+    for k in range(n):
+        values[m] = lo + (hi - lo) * k / (n - 1)
+        m += 1
+    if lo <= 0.0 <= hi:
+        values[m] = 0.0
+        m += 1
+    if lo <= current <= hi:
+        values[m] = current
+        m += 1
+    for i in range(m):
+        if abs(values[i]) < ZERO_SNAP:
+            values[i] = 0.0
+    return np.unique(values[:m])
+
+
+@numba.njit(cache=True, nogil=True)
+def _grid(v_lo, v_hi, n_v, v_now, w_lo, w_hi, n_w, w_now):  # pragma: no cover - compiled
+    vs = _axis_compiled(v_lo, v_hi, n_v, v_now)
+    ws = _axis_compiled(w_lo, w_hi, n_w, w_now)
+    v = np.empty(vs.size * ws.size)
+    w = np.empty(vs.size * ws.size)
+    m = 0
+    for a in vs:                          # v-major, as meshgrid(vs, ws, indexing="ij").ravel()
+        for b in ws:
+            if a != 0.0 or b != 0.0:
+                v[m] = a
+                w[m] = b
+                m += 1
+    return v[:m].copy(), w[:m].copy()
+
+
 def sample_velocities(window: VelocityWindow, n_v: int, n_omega: int, current: tuple[float, float]
                       ) -> tuple[np.ndarray, np.ndarray]:
     """A grid over the window; exact 0 (straight, rotate in place) and the current velocity are added when inside
     it, so holding course is always a candidate. Standing still is not a candidate: it is what the controller
-    does when no trajectory is legal, and it must say so (NoLegalTrajectory) rather than "choose" it."""
+    does when no trajectory is legal, and it must say so (NoLegalTrajectory) rather than "choose" it. Candidates
+    are v-major (the order of ``meshgrid(vs, ws, indexing="ij").ravel()``)."""
+    args = (window.v_min_mps, window.v_max_mps, window.omega_min_radps, window.omega_max_radps, *current)
+    if all(math.isfinite(x) for x in args):
+        return _grid(float(window.v_min_mps), float(window.v_max_mps), int(n_v), float(current[0]),
+                     float(window.omega_min_radps), float(window.omega_max_radps), int(n_omega), float(current[1]))
+    return sample_velocities_reference(window, n_v, n_omega, current)
+
+
+def sample_velocities_reference(window: VelocityWindow, n_v: int, n_omega: int, current: tuple[float, float]
+                                ) -> tuple[np.ndarray, np.ndarray]:
+    """``sample_velocities`` in numpy (any input, NaN included; the compiled grid must equal it)."""
     vs = _axis(window.v_min_mps, window.v_max_mps, n_v, current[0])
     ws = _axis(window.omega_min_radps, window.omega_max_radps, n_omega, current[1])
     v, w = np.meshgrid(vs, ws, indexing="ij")

@@ -22,7 +22,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import cv2
 import numba
 import numpy as np
 
@@ -64,21 +63,14 @@ class ObstacleWindow:
         cy, cx = geo.cell_of(x_m, y_m)
         y0, x0 = cy - r, cx - r
         size = 2 * r + 1
-        occ = np.full((size, size), 1 if unknown_is_obstacle else 0, dtype=np.uint8)
-        cost = np.full((size, size), UNKNOWN_COST, dtype=np.uint8)
-        sy0, sy1 = max(y0, 0), min(y0 + size, geo.height)
-        sx0, sx1 = max(x0, 0), min(x0 + size, geo.width)
-        if sy0 < sy1 and sx0 < sx1:
-            tri = snapshot.tri[sy0:sy1, sx0:sx1]
-            blocked = (tri == OCCUPIED) | (tri == UNKNOWN) if unknown_is_obstacle else tri == OCCUPIED
-            occ[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] = blocked
-            cost[sy0 - y0:sy1 - y0, sx0 - x0:sx1 - x0] = snapshot.cost[sy0:sy1, sx0:sx1]
-        if occ.any():
-            dist = cv2.distanceTransform(1 - occ, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * np.float32(res)
-        else:
-            dist = np.full(occ.shape, FAR_M, dtype=np.float32)
+        occ = np.empty((size, size), dtype=np.uint8)
+        cost = np.empty((size, size), dtype=np.uint8)
+        nxt = np.empty((size, size + 1), dtype=np.int32)
+        dist = np.empty((size, size), dtype=np.float32)
+        _build_window(snapshot.tri, snapshot.cost, y0, x0, bool(unknown_is_obstacle), np.float32(res), occ, cost,
+                      nxt, dist)
         return cls(occ=occ, dist_m=dist, origin_x_m=geo.origin_x_m + x0 * res,
-                   origin_y_m=geo.origin_y_m + y0 * res, resolution_m=res, cost=cost)
+                   origin_y_m=geo.origin_y_m + y0 * res, resolution_m=res, next_occ=nxt, cost=cost)
 
     def distance_at(self, x_m: float, y_m: float) -> float:
         """The distance transform at the cell holding the point (FAR_M beyond the window)."""
@@ -97,6 +89,16 @@ class ObstacleWindow:
         inside = (ix >= 0) & (iy >= 0) & (ix < w) & (iy < h)
         d = np.where(inside, self.dist_m[np.clip(iy, 0, h - 1), np.clip(ix, 0, w - 1)], -np.inf)
         return d - res * math.sqrt(2.0) > radius_m
+
+    def circles_blocked(self, xs: np.ndarray, ys: np.ndarray, radius_m: float) -> np.ndarray:
+        """``~circle_clear`` at each point, after the ``far_from_obstacles`` pre-test (float32, as numpy computes
+        it), in one compiled pass: the same answers as running the two, point by point."""
+        xs = np.ascontiguousarray(xs, dtype=np.float64)
+        ys = np.ascontiguousarray(ys, dtype=np.float64)
+        out = np.zeros(xs.shape[0], dtype=np.bool_)
+        _circles_blocked(self.occ, self.next_occ, self.dist_m, self.origin_x_m, self.origin_y_m, self.resolution_m,
+                         xs, ys, float(radius_m), out)
+        return out
 
     def circle_clear(self, x_m: float, y_m: float, radius_m: float) -> bool:
         """True if no occupied square comes within ``radius_m`` of the point (exact point-to-square distance)."""
@@ -127,6 +129,27 @@ def _circle_clear(occ, nxt, px, py, radius):  # pragma: no cover - compiled
     return True
 
 
+@numba.njit(cache=True, nogil=True)
+def _circles_blocked(occ, nxt, dist, ox, oy, res, xs, ys, radius, out):  # pragma: no cover - compiled
+    """Per point: False when ``far_from_obstacles`` holds (its float32 arithmetic: numpy casts the Python floats
+    to the float32 distance array's type), else ``not circle_clear`` (float64, FAR_M beyond the window)."""
+    h, w = dist.shape
+    margin = res * math.sqrt(2.0)
+    margin32, radius32 = np.float32(margin), np.float32(radius)
+    for i in range(xs.shape[0]):
+        ix = int(math.floor((xs[i] - ox) / res))
+        iy = int(math.floor((ys[i] - oy) / res))
+        inside = ix >= 0 and iy >= 0 and ix < w and iy < h
+        if inside and dist[iy, ix] - margin32 > radius32:
+            out[i] = False
+            continue
+        d = np.float64(dist[iy, ix]) if inside else FAR_M
+        if d - margin > radius:
+            out[i] = False
+        else:
+            out[i] = not _circle_clear(occ, nxt, (xs[i] - ox) / res, (ys[i] - oy) / res, radius / res)
+
+
 def next_occupied(occ: np.ndarray) -> np.ndarray:
     """int32 (H, W+1): for each row, the first occupied column at or after each column (W where none)."""
     h, w = occ.shape
@@ -134,6 +157,94 @@ def next_occupied(occ: np.ndarray) -> np.ndarray:
     out = np.full((h, w + 1), w, dtype=np.int32)
     out[:, :w] = np.minimum.accumulate(cols[:, ::-1], axis=1)[:, ::-1]
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _build_window(tri, cost_src, y0, x0, unknown_is_obstacle, res32, occ, cost, nxt, dist):  # pragma: no cover
+    """One pass for ``ObstacleWindow.around``: the crop of ``tri`` (cells beyond the map free, or occupied with
+    ``unknown_is_obstacle``) as 0/1 ``occ``, the cost crop (UNKNOWN_COST beyond the map), the next-occupied-column
+    table and the distance transform in metres (FAR_M everywhere when nothing is occupied)."""
+    h, w = occ.shape
+    gh, gw = tri.shape
+    outside = 1 if unknown_is_obstacle else 0
+    any_occ = False
+    for iy in range(h):
+        gy = y0 + iy
+        for ix in range(w):
+            gx = x0 + ix
+            if 0 <= gy < gh and 0 <= gx < gw:
+                t = tri[gy, gx]
+                o = 1 if (t == OCCUPIED or (unknown_is_obstacle and t == UNKNOWN)) else 0
+                cost[iy, ix] = cost_src[gy, gx]
+            else:
+                o = outside
+                cost[iy, ix] = UNKNOWN_COST
+            occ[iy, ix] = o
+            any_occ = any_occ or o == 1
+        nxt[iy, w] = w
+        for ix in range(w - 1, -1, -1):
+            nxt[iy, ix] = ix if occ[iy, ix] else nxt[iy, ix + 1]
+    if any_occ:
+        _distance_transform(occ, res32, dist)
+    else:
+        dist[:, :] = np.float32(FAR_M)
+
+
+@numba.njit(cache=True, nogil=True)
+def _distance_transform(occ, res32, dist):  # pragma: no cover - compiled
+    """Exact Euclidean distance (cell centre to nearest occupied centre) times ``res32``, in float32: the squared
+    distances are integers, found exactly by Felzenszwalb & Huttenlocher's lower envelope of parabolas (columns,
+    then rows; the envelope's breakpoints compared as exact fractions), and the root is rounded once to float32.
+    This is what OpenCV's own DIST_MASK_PRECISE gives; its IPP path (the default in the opencv-python wheels)
+    differs from it by an ulp in some cells and, worse, from one call to the next on the same input
+    (opencv/opencv#24082), which a lock-step run must not depend on."""
+    h, w = occ.shape
+    big = (h + w) * (h + w) + 1                     # above any squared distance inside the window
+    g = np.empty((h, w), np.int64)                  # squared vertical distance to the column's nearest obstacle
+    last = np.full(w, -1, np.int64)
+    for iy in range(h):                             # down: the nearest obstacle at or above
+        for ix in range(w):
+            if occ[iy, ix]:
+                last[ix] = iy
+            g[iy, ix] = big if last[ix] < 0 else (iy - last[ix]) * (iy - last[ix])
+    last[:] = -1
+    for iy in range(h - 1, -1, -1):                 # up: at or below, if nearer
+        for ix in range(w):
+            if occ[iy, ix]:
+                last[ix] = iy
+            if last[ix] >= 0:
+                d = (last[ix] - iy) * (last[ix] - iy)
+                if d < g[iy, ix]:
+                    g[iy, ix] = d
+    v = np.empty(w, np.int64)                       # the envelope's parabolas (their columns), and where each
+    zn = np.empty(w, np.int64)                      # takes over: zn / zd (zd > 0), from the second one on
+    zd = np.empty(w, np.int64)
+    d2 = np.empty(w)                                # one row of squared distances, rooted in one tight loop
+    for iy in range(h):
+        k = -1
+        for q in range(w):
+            fq = g[iy, q]
+            if fq >= big:
+                continue                            # no obstacle in this column: no parabola
+            sn = sd = 0
+            while k >= 0:
+                p = v[k]
+                sn = (fq + q * q) - (g[iy, p] + p * p)       # parabola q overtakes p at sn / sd
+                sd = 2 * (q - p)
+                if k == 0 or sn * zd[k] > zn[k] * sd:
+                    break
+                k -= 1
+            k += 1
+            v[k] = q
+            zn[k], zd[k] = sn, sd
+        j = 0
+        for q in range(w):
+            while j < k and zn[j + 1] <= q * zd[j + 1]:      # the next parabola has taken over at q
+                j += 1
+            p = v[j]
+            d2[q] = (q - p) * (q - p) + g[iy, p]
+        for q in range(w):
+            dist[iy, q] = np.float32(math.sqrt(d2[q])) * res32
 
 
 @numba.njit(inline="always")

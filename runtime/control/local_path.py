@@ -59,3 +59,34 @@ class LocalPath:
         return cls(points=pts, headings=heading_all[i0:i0 + n_ahead + 1], carrot=pts[-1].copy(),
                    goal=dense[-1].copy(), remaining_m=float(seg), offset_m=float(d[i0]),
                    spacing_m=float(spacing_m))
+
+
+class DensePath:
+    """A resampled path with what every cycle's ``LocalPath`` would recompute from it kept once: the heading of
+    each point and the length of each segment (the remaining length is the numpy sum of the same values, so it is
+    the very number ``LocalPath.from_dense`` gives). The controller keeps one while the planner's path is the same."""
+
+    def __init__(self, dense: np.ndarray) -> None:
+        self.points = dense
+        self._headings: np.ndarray | None = None
+        self._segments: np.ndarray | None = None
+        if len(dense) >= 2:
+            diffs = np.diff(dense, axis=0)
+            heading_all = np.arctan2(diffs[:, 1], diffs[:, 0])
+            self._headings = np.concatenate((heading_all, heading_all[-1:]))
+            self._segments = np.hypot(*diffs.T)
+        self._goal = dense[-1].copy() if len(dense) else None
+
+    def local(self, x_m: float, y_m: float, lookahead_m: float, spacing_m: float) -> LocalPath:
+        """``LocalPath.from_dense(self.points, ...)``, value for value."""
+        dense = self.points
+        if self._headings is None:
+            return LocalPath.from_dense(dense, x_m, y_m, lookahead_m, spacing_m)
+        d = np.hypot(dense[:, 0] - x_m, dense[:, 1] - y_m)
+        i0 = int(np.argmin(d))
+        n_ahead = int(math.ceil(lookahead_m / spacing_m))
+        pts = dense[i0:i0 + n_ahead + 1]
+        seg = self._segments[i0:].sum() if len(dense) - i0 >= 2 else 0.0
+        return LocalPath(points=pts, headings=self._headings[i0:i0 + n_ahead + 1], carrot=pts[-1].copy(),
+                         goal=self._goal.copy(), remaining_m=float(seg), offset_m=float(d[i0]),
+                         spacing_m=float(spacing_m))

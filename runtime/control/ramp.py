@@ -80,36 +80,111 @@ def _rot(a):  # pragma: no cover - compiled
     return 1.0 - a2 * (0.5 - a2 / 24.0), a * (1.0 - a2 * (1.0 / 6.0 - a2 / 120.0))
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _step_classes(t):  # pragma: no cover - compiled
+    """The sample steps dt_j = t_j - t_(j-1) (t_(-1) = 0) and, per j, the index of its value among the distinct
+    ones: linspace's steps differ in their last bits, so a handful of values recur along every rollout."""
+    t_n = t.shape[0]
+    dts = np.empty(t_n)
+    cls = np.empty(t_n, np.int64)
+    distinct = np.empty(t_n)
+    n_distinct = 0
+    tprev = 0.0
+    for j in range(t_n):
+        dt = t[j] - tprev
+        tprev = t[j]
+        dts[j] = dt
+        u = 0
+        while u < n_distinct and distinct[u] != dt:
+            u += 1
+        if u == n_distinct:
+            distinct[u] = dt
+            n_distinct += 1
+        cls[j] = u
+    return dts, cls, n_distinct
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _distinct(values, out_index):  # pragma: no cover - compiled
+    """The distinct values (first-seen order) and, per entry, the index of its value among them."""
+    uniq = np.empty(values.shape[0])
+    n = 0
+    for k in range(values.shape[0]):
+        u = 0
+        while u < n and uniq[u] != values[k]:
+            u += 1
+        if u == n:
+            uniq[n] = values[k]
+            n += 1
+        out_index[k] = u
+    return uniq[:n]
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _ramp_tables(start, targets, subs, hs, rate_up, rate_down):  # pragma: no cover - compiled
+    """For each target: the velocity after, and the mean over, every sub-step of the sampling (``subs[j]``
+    sub-steps of ``hs[j]`` in sample step j), ramping from ``start``; and whether it already equals the target at
+    the start of each sample step. One velocity's ramp does not depend on the other's, so every rollout with this
+    target takes exactly these numbers."""
+    n_u, t_n, n_sub = targets.shape[0], subs.shape[0], max(1, subs.max())
+    after = np.empty((n_u, t_n, n_sub))
+    mean = np.empty((n_u, t_n, n_sub))
+    held = np.empty((n_u, t_n), np.bool_)
+    for u in range(n_u):
+        cur, target = start, targets[u]
+        for j in range(t_n):
+            held[u, j] = cur == target
+            for i in range(subs[j]):
+                cur, m = _ramp_mean(cur, target, hs[j], rate_up, rate_down)
+                after[u, j, i] = cur
+                mean[u, j, i] = m
+    return after, mean, held
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _ramped(x0, y0, yaw0, v0, w0, v, w, t, acc, dec, alpha, xs, ys, yaws):  # pragma: no cover - compiled
     k_n, t_n = xs.shape
     c0, s0 = math.cos(yaw0), math.sin(yaw0)
+    dts, cls, n_cls = _step_classes(t)
+    subs = np.empty(t_n, np.int64)
+    hs = np.empty(t_n)
+    for j in range(t_n):
+        subs[j] = int(math.ceil(dts[j] / MAX_SUBSTEP_S))
+        hs[j] = dts[j] / subs[j]
+    # the ramps, once per distinct target value (the candidates are a grid: a few v's, a few omegas)
+    iv = np.empty(k_n, np.int64)
+    iw = np.empty(k_n, np.int64)
+    v_after, v_mean, v_held = _ramp_tables(v0, _distinct(v, iv), subs, hs, acc, dec)
+    w_after, w_mean, w_held = _ramp_tables(w0, _distinct(w, iw), subs, hs, alpha, alpha)
+    # the holding arc's constants per distinct step, computed once per rollout and step value (exactly what a
+    # recomputation would give: they depend on (v, omega, dt) only, and v, omega no longer change once held)
+    seen = np.full(n_cls, -1, np.int64)
+    arc = np.empty((n_cls, 6))          # half, chord, cos(half), sin(half), cos(2 half), sin(2 half)
     for k in range(k_n):
         x, y, th, c, s = x0, y0, yaw0, c0, s0
+        a, b = iv[k], iw[k]
         cv, cw = v0, w0
-        tprev = 0.0
-        hold_dt = -1.0
-        half = chord = ch = sh = ca = sa = 0.0
         for j in range(t_n):
-            dt = t[j] - tprev
-            tprev = t[j]
-            if cv == v[k] and cw == w[k]:          # holding: one exact arc step, rotations precomputed
-                if dt != hold_dt:
-                    hold_dt = dt
+            if v_held[a, j] and w_held[b, j]:      # holding: one exact arc step, rotations precomputed
+                cv, cw = v[k], w[k]
+                u = cls[j]
+                if seen[u] != k:
+                    seen[u] = k
+                    dt = dts[j]
                     half = 0.5 * cw * dt
-                    chord = cv * dt * (math.sin(half) / half if abs(half) > 1e-4 else 1.0 - half * half / 6.0)
-                    ch, sh = math.cos(half), math.sin(half)
-                    ca, sa = math.cos(2.0 * half), math.sin(2.0 * half)
+                    arc[u, 0] = half
+                    arc[u, 1] = cv * dt * (math.sin(half) / half if abs(half) > 1e-4 else 1.0 - half * half / 6.0)
+                    arc[u, 2], arc[u, 3] = math.cos(half), math.sin(half)
+                    arc[u, 4], arc[u, 5] = math.cos(2.0 * half), math.sin(2.0 * half)
+                half, chord, ch, sh, ca, sa = arc[u, 0], arc[u, 1], arc[u, 2], arc[u, 3], arc[u, 4], arc[u, 5]
                 x += chord * (c * ch - s * sh)
                 y += chord * (s * ch + c * sh)
                 c, s = c * ca - s * sa, s * ca + c * sa
                 th += 2.0 * half
             else:
-                n = int(math.ceil(dt / MAX_SUBSTEP_S))
-                h = dt / n
-                for _ in range(n):
-                    nv, vm = _ramp_mean(cv, v[k], h, acc, dec)
-                    nw, wm = _ramp_mean(cw, w[k], h, alpha, alpha)
+                h = hs[j]
+                for i in range(subs[j]):
+                    vm, wm = v_mean[a, j, i], w_mean[b, j, i]
                     half = 0.5 * wm * h
                     ch, sh = _rot(half)
                     chord = vm * h * (1.0 - half * half / 6.0)
@@ -118,7 +193,6 @@ def _ramped(x0, y0, yaw0, v0, w0, v, w, t, acc, dec, alpha, xs, ys, yaws):  # pr
                     y += chord * sm
                     c, s = cm * ch - sm * sh, sm * ch + cm * sh     # and at its end: the same half turn again
                     th += 2.0 * half
-                    cv, cw = nv, nw
             xs[k, j] = x
             ys[k, j] = y
             yaws[k, j] = th

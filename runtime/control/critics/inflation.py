@@ -15,8 +15,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
+from ..rowmean import row_mean
 from .base import CriticContext, CriticResult
 
 RAMP_TOP = 252           # MapSnapshot.cost: 0..252 ramp, 254 lethal, 255 unknown
@@ -43,11 +45,35 @@ class InflationCritic:
     def evaluate(self, ctx: CriticContext) -> CriticResult:
         if ctx.pose_cost is None:
             return CriticResult(np.zeros(len(ctx.rollouts)))
+        cost = np.ascontiguousarray(ctx.pose_cost, dtype=np.uint8)
+        out = np.empty(cost.shape[0])
+        _inflation_cost(cost, float(self.config.ramp_weight), float(self.config.lethal_penalty), 1.0 / RAMP_TOP, out)
+        return CriticResult(out)
+
+    def reference(self, ctx: CriticContext) -> np.ndarray:
+        """The same cost in plain numpy (the kernel must equal it bit for bit)."""
         c = ctx.pose_cost
         blocked = c > RAMP_TOP
         ramp = np.where(blocked, 1.0, c * (1.0 / RAMP_TOP))
-        return CriticResult(self.config.ramp_weight * ramp.mean(axis=1)
-                            + self.config.lethal_penalty * blocked.mean(axis=1))
+        return self.config.ramp_weight * ramp.mean(axis=1) + self.config.lethal_penalty * blocked.mean(axis=1)
 
     def observe(self, chosen_v_mps, chosen_omega_radps, pose, now_s) -> None:
         pass
+
+
+@numba.njit(cache=True, nogil=True)
+def _inflation_cost(cost, ramp_weight, lethal_penalty, inv_top, out):  # pragma: no cover - compiled
+    """``ramp_weight * mean(ramp) + lethal_penalty * mean(blocked)`` per row, in numpy's summation order (the
+    blocked fraction is a count of ones: exact in any order)."""
+    k_n, t_n = cost.shape
+    row = np.empty(t_n)
+    for k in range(k_n):
+        blocked = 0
+        for t in range(t_n):
+            c = cost[k, t]
+            if c > RAMP_TOP:
+                row[t] = 1.0
+                blocked += 1
+            else:
+                row[t] = np.float64(c) * inv_top
+        out[k] = ramp_weight * row_mean(row, t_n) + lethal_penalty * ((0.0 + blocked) / t_n)

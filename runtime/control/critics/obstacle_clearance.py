@@ -13,9 +13,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from ...config import positive
+from ..rowmean import row_mean
 from .base import CriticContext, CriticResult
 
 
@@ -38,8 +40,30 @@ class ObstacleClearanceCritic:
         self.scale = config.scale
 
     def evaluate(self, ctx: CriticContext) -> CriticResult:
+        dist = np.ascontiguousarray(ctx.obstacle_dist_m, dtype=np.float64)
+        out = np.empty(dist.shape[0])
+        _clearance_cost(dist, float(ctx.robot.inscribed_radius_m), float(self.config.comfort_m), out)
+        return CriticResult(out)
+
+    def reference(self, ctx: CriticContext) -> np.ndarray:
+        """The same cost in plain numpy (the kernel must equal it bit for bit)."""
         clearance = ctx.obstacle_dist_m - ctx.robot.inscribed_radius_m
-        return CriticResult(np.clip(1.0 - clearance / self.config.comfort_m, 0.0, 1.0).mean(axis=1))
+        return np.clip(1.0 - clearance / self.config.comfort_m, 0.0, 1.0).mean(axis=1)
 
     def observe(self, chosen_v_mps, chosen_omega_radps, pose, now_s) -> None:
         pass
+
+
+@numba.njit(cache=True, nogil=True)
+def _clearance_cost(dist, inscribed, comfort, out):  # pragma: no cover - compiled
+    """``clip(1 - (dist - inscribed) / comfort, 0, 1).mean(axis=1)`` with numpy's clip and summation order."""
+    k_n, t_n = dist.shape
+    row = np.empty(t_n)
+    for k in range(k_n):
+        for t in range(t_n):
+            y = 1.0 - (dist[k, t] - inscribed) / comfort
+            if y == y:                      # numpy's clip: max(y, 0) then min(., 1), NaN passes through
+                y = y if y > 0.0 else 0.0
+                y = y if y < 1.0 else 1.0
+            row[t] = y
+        out[k] = row_mean(row, t_n)

@@ -67,18 +67,23 @@ def _align(xs, ys, yaws, idx, seg, pts, ahead, min_pursuit, dist_out, heading_ou
     """Per rollout: the mean distance of its ``idx`` poses to the polyline ``seg`` (a single point counts as a
     zero-length segment), and |heading error| at its end towards the pursuit point ``ahead`` points beyond the
     path point ``pts`` nearest that end (0 within ``min_pursuit`` of it). The same arithmetic as the numpy
-    reference ``_segment_d2`` + argmin, one pass, no temporaries."""
+    reference ``_segment_d2`` + argmin, one pass, no temporaries (each segment's terms computed once)."""
     n_seg = max(seg.shape[0] - 1, 1)
+    sa = np.empty((n_seg, 5))                   # ax, ay, ex, ey, max(|e|^2, 1e-18)
+    for m in range(n_seg):
+        ax, ay = seg[m, 0], seg[m, 1]
+        bx, by = (seg[m + 1, 0], seg[m + 1, 1]) if seg.shape[0] > 1 else (ax, ay)
+        ex, ey = bx - ax, by - ay
+        sa[m, 0], sa[m, 1], sa[m, 2], sa[m, 3] = ax, ay, ex, ey
+        sa[m, 4] = max(ex * ex + ey * ey, 1e-18)
     for k in range(xs.shape[0]):
         total = 0.0
         for i in range(idx.shape[0]):
             px, py = xs[k, idx[i]], ys[k, idx[i]]
             best = 1e300
             for m in range(n_seg):
-                ax, ay = seg[m, 0], seg[m, 1]
-                bx, by = (seg[m + 1, 0], seg[m + 1, 1]) if seg.shape[0] > 1 else (ax, ay)
-                ex, ey = bx - ax, by - ay
-                t = ((px - ax) * ex + (py - ay) * ey) / max(ex * ex + ey * ey, 1e-18)
+                ax, ay, ex, ey = sa[m, 0], sa[m, 1], sa[m, 2], sa[m, 3]
+                t = ((px - ax) * ex + (py - ay) * ey) / sa[m, 4]
                 t = min(max(t, 0.0), 1.0)
                 qx, qy = ax + t * ex - px, ay + t * ey - py
                 best = min(best, qx * qx + qy * qy)
@@ -100,25 +105,41 @@ def _align(xs, ys, yaws, idx, seg, pts, ahead, min_pursuit, dist_out, heading_ou
             heading_out[k] = 0.0
 
 
+@numba.njit(cache=True, nogil=True)
+def _combine(dist, heading, distance_norm, heading_weight, out):  # pragma: no cover - compiled
+    """``dist / distance_norm + heading_weight * heading / pi``, element by element as numpy evaluates it."""
+    for k in range(dist.shape[0]):
+        out[k] = dist[k] / distance_norm + heading_weight * heading[k] / math.pi
+
+
 class PathAlignmentCritic:
     name = "path_alignment"
 
     def __init__(self, config: PathAlignmentConfig = PathAlignmentConfig()) -> None:
         self.config = config
         self.scale = config.scale
+        self._index: dict[int, np.ndarray] = {}
 
     def evaluate(self, ctx: CriticContext) -> CriticResult:
         r = ctx.rollouts
-        t_n = r.t_s.shape[0]
-        idx = np.unique(np.linspace(0, t_n - 1, self.config.samples).round().astype(np.int64))
+        idx = self._sample_index(r.t_s.shape[0])
         pts = np.ascontiguousarray(ctx.local_path.points, dtype=np.float64)          # (M, 2)
         seg = np.ascontiguousarray(_decimate(pts, ctx.local_path.spacing_m))
-        ahead = int(np.ceil(self.config.heading_lookahead_m / ctx.local_path.spacing_m))
+        ahead = math.ceil(self.config.heading_lookahead_m / ctx.local_path.spacing_m)
         dist = np.empty(len(r))
         heading_err = np.empty(len(r))
         _align(r.x_m, r.y_m, r.yaw_rad, idx, seg, pts, ahead, MIN_PURSUIT_M, dist, heading_err)
-        cost = dist / self.config.distance_norm_m + self.config.heading_weight * heading_err / np.pi
+        cost = np.empty(len(r))
+        _combine(dist, heading_err, float(self.config.distance_norm_m), float(self.config.heading_weight), cost)
         return CriticResult(cost)
+
+    def _sample_index(self, t_n: int) -> np.ndarray:
+        """The poses whose distance to the path is averaged (kept per rollout length: the same every cycle)."""
+        idx = self._index.get(t_n)
+        if idx is None:
+            idx = np.unique(np.linspace(0, t_n - 1, self.config.samples).round().astype(np.int64))
+            self._index[t_n] = idx
+        return idx
 
     def reference(self, ctx: CriticContext) -> np.ndarray:
         """The same cost in plain numpy (kept for the test that checks the kernel against it)."""
