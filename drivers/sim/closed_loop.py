@@ -21,7 +21,7 @@ import numpy as np
 
 from drivers.vlp16.pcap import PcapWriter
 from drivers.vlp16.sources import QueueSource
-from runtime.app import Runtime
+from runtime.app import Runtime, StageTimes
 from runtime.clock import SimClock
 from runtime.config import to_dict
 from runtime.frames import Transform2D
@@ -70,6 +70,7 @@ class RunResult:
     collisions: int
     odometry_drift_m: float                # |odom pose mapped into map - true pose| at the end
     stage_times: dict = field(default_factory=dict)
+    sim_stage_times: dict = field(default_factory=dict)   # the simulator's own side (base, world, sensor, ...)
     settings: Settings | None = None       # what the run actually used (after making lidar and sim agree)
     sim: SimSensorConfig | None = None
 
@@ -124,7 +125,9 @@ class LockstepSim:
     # ------------------------------------------------------------------ the loop
     def run(self) -> RunResult:
         spec = self.spec
-        wall0 = time.perf_counter()
+        clock = time.perf_counter            # profiling and wall_s only: the loop runs on the simulated clock
+        times = StageTimes()
+        wall0 = clock()
         traj, curve = [], []
         next_traj, next_cov = 0.0, 0.0
         reached_at: float | None = None
@@ -138,7 +141,9 @@ class LockstepSim:
                 traj.append((t, *self.world.pose))
                 next_traj += spec.trajectory_period_s
             if t >= next_cov - 1e-9:
+                t0 = clock()
                 cov = self._coverage(truth_free)
+                times.add("sim.coverage", clock() - t0)
                 curve.append((path_m, cov))
                 if reached_at is None and cov >= spec.target:
                     reached_at = path_m
@@ -149,14 +154,20 @@ class LockstepSim:
             if path_m >= spec.max_distance_m or t >= spec.max_sim_s:
                 break
             t = self.clock.advance(spec.tick_s)
+            t0 = clock()
             hit = self._move_base(t)
+            t1 = clock()
             collisions += hit and not contact
             contact = hit
             x, y = self.world.pose[:2]
             path_m += math.hypot(x - last_xy[0], y - last_xy[1])
             last_xy = (x, y)
             self._sense(t)
+            t2 = clock()
             self.runtime.step(t)
+            times.add("sim.base_and_world", t1 - t0)
+            times.add("sim.sensor", t2 - t1)
+            times.add("runtime", clock() - t2)
         traj.append((self.clock.now(), *self.world.pose))
         curve.append((path_m, self._coverage(truth_free)))
         if reached_at is None and curve[-1][1] >= spec.target:
@@ -164,9 +175,9 @@ class LockstepSim:
         self.runtime.shutdown(self.clock.now())
         result = RunResult(spec=spec, world=self.world, runtime=self.runtime, trajectory=np.array(traj),
                            curve=curve, distance_to_target_m=reached_at, termination=termination,
-                           sim_s=self.clock.now(), wall_s=time.perf_counter() - wall0, collisions=collisions,
+                           sim_s=self.clock.now(), wall_s=clock() - wall0, collisions=collisions,
                            odometry_drift_m=self._drift(), stage_times=self.runtime.times.table(),
-                           settings=self.settings, sim=self.sim)
+                           sim_stage_times=times.table(), settings=self.settings, sim=self.sim)
         if self.recorder is not None:
             self.recorder.close(result)
         self.base_bus.shutdown()
