@@ -202,3 +202,16 @@ def test_a_controller_cycle_repeats_exactly():
         cb, db = b.step(snap, pose, (0.3, 0.1), plan, 0.05 * step)
         assert (ca.v_mps, ca.omega_radps) == (cb.v_mps, cb.omega_radps)
         assert np.array_equal(da.total_cost, db.total_cost) and da.status == db.status
+
+
+def test_goal_and_speed_critics_equal_their_numpy_reference():
+    from runtime.control.critics import ForwardPreferenceCritic, GoalDistanceCritic
+    rng = np.random.default_rng(RNG_SEED)
+    for i in range(30):
+        ctx = _context(rng)
+        if i % 3 == 0:                                  # reversing candidates and a pose facing away
+            ctx = CriticContext(**{**ctx.__dict__, "rollouts": RampedTrajectoryGenerator(ROBOT, 1.5, 0.05).rollouts(
+                Pose2D(0.0, 0.2, -0.1, 3.0), (-0.1, 0.0), rng.uniform(-0.3, 1.0, 60), rng.uniform(-1.5, 1.5, 60)),
+                "start_dist_m": float(rng.uniform(0.2, 0.6))})
+        for critic in (GoalDistanceCritic(), ForwardPreferenceCritic()):
+            assert np.array_equal(critic.evaluate(ctx).cost, critic.reference(ctx)), critic.name

@@ -197,11 +197,11 @@ class LockstepSim:
         history = self.world.history
         if isinstance(self.lidar, SimVlp16):
             batch = self.lidar.packets_until(t, history)
-            for k, payload in enumerate(batch.payloads()):
-                stamp = float(batch.send_s[k])
-                self.queue.push(payload, stamp)
-                if self.recorder is not None:
-                    self.recorder.lidar(payload, stamp)
+            push, recorder = self.queue.push, self.recorder
+            for payload, stamp in zip(batch.payloads(), batch.send_s.tolist()):
+                push(payload, stamp)
+                if recorder is not None:
+                    recorder.lidar(payload, stamp)
         else:
             self.queue.push(self.lidar.scans_until(t, history))
         if self.spec.localization == "truth":

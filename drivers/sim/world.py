@@ -37,25 +37,28 @@ class PoseHistory:
     def __init__(self, t_s: float, pose: tuple[float, float, float], keep: int = 4096) -> None:
         self._keep = max(2, int(keep))
         self._t = np.full(self._keep, np.nan)
-        self._xyyaw = np.zeros((self._keep, 3))
+        self._xyyaw = np.zeros((3, self._keep))      # one contiguous row per coordinate: np.interp reads it as is
         self._n = 0
         self.append(t_s, pose)
 
     def append(self, t_s: float, pose: tuple[float, float, float]) -> None:
-        if self._n and t_s < self._t[self._n - 1]:
-            raise ValueError(f"pose history cannot go back in time ({t_s} < {self._t[self._n - 1]})")
-        if self._n == self._keep:            # drop the older half in one move, so appends stay O(1) amortised
+        n = self._n
+        if n and t_s < self._t[n - 1]:
+            raise ValueError(f"pose history cannot go back in time ({t_s} < {self._t[n - 1]})")
+        if n == self._keep:                  # drop the older half in one move, so appends stay O(1) amortised
             half = self._keep // 2
             self._t[:half] = self._t[self._keep - half:]
-            self._xyyaw[:half] = self._xyyaw[self._keep - half:]
-            self._n = half
+            self._xyyaw[:, :half] = self._xyyaw[:, self._keep - half:]
+            n = self._n = half
         yaw = float(pose[2])
-        if self._n:                            # store yaw unwrapped so interpolation never spins the long way
-            prev = self._xyyaw[self._n - 1, 2]
+        if n:                                  # store yaw unwrapped so interpolation never spins the long way
+            prev = float(self._xyyaw[2, n - 1])
             yaw = prev + math.remainder(yaw - prev, 2.0 * math.pi)
-        self._t[self._n] = t_s
-        self._xyyaw[self._n] = (pose[0], pose[1], yaw)
-        self._n += 1
+        self._t[n] = t_s
+        self._xyyaw[0, n] = pose[0]
+        self._xyyaw[1, n] = pose[1]
+        self._xyyaw[2, n] = yaw
+        self._n = n + 1
 
     @property
     def last_t_s(self) -> float:
@@ -64,8 +67,9 @@ class PoseHistory:
     def __call__(self, t_s: np.ndarray) -> np.ndarray:
         """(N, 3) poses ``x_m, y_m, yaw_rad`` (yaw not wrapped) at the given times."""
         t = np.asarray(t_s, dtype=np.float64)
-        ts, p = self._t[:self._n], self._xyyaw[:self._n]
-        return np.stack([np.interp(t, ts, p[:, k]) for k in range(3)], axis=-1)
+        n = self._n
+        ts, p = self._t[:n], self._xyyaw[:, :n]
+        return np.stack([np.interp(t, ts, p[k]) for k in range(3)], axis=-1)
 
 
 class World:

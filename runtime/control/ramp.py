@@ -13,7 +13,9 @@ has nothing to change and the checked trajectory is the one driven; the next cyc
 Poses are integrated in one numba pass: during a ramp, sub-steps of at most ``MAX_SUBSTEP_S`` with the mean
 velocities (midpoint rule; rotations by the small-angle series, so no trig in the loop); once both velocities
 have reached the target, exact constant-arc steps between the (evenly spaced) sample times, by a rotation
-computed once per rollout.
+computed once per rollout and step length. v's ramp does not depend on omega's, and the candidates are a grid, so
+each ramp is tabulated once per distinct target value and every rollout reads its two tables: the same numbers,
+computed a tenth as often.
 """
 from __future__ import annotations
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from ...config import positive
@@ -60,7 +61,7 @@ class ForwardPreferenceCritic:
         n_turn = int(math.ceil(c.turn_lookahead_m / ctx.local_path.spacing_m)) + 1 if c.turn_lookahead_m > 0 else 0
         headings = ctx.local_path.headings[:n_turn]
         if len(headings):
-            turn = float(np.abs(wrap_angle(headings - ctx.pose.yaw_rad)).max())
+            turn = _largest_turn(np.ascontiguousarray(headings, dtype=np.float64), float(ctx.pose.yaw_rad))
             factor = min(factor, 1.0 - (1.0 - c.min_speed_fraction) * min(1.0, turn / c.turn_slowdown_rad))
         if c.clearance_slowdown_m > 0 and math.isfinite(ctx.start_dist_m):
             clearance = ctx.start_dist_m - ctx.robot.inscribed_radius_m
@@ -69,12 +70,54 @@ class ForwardPreferenceCritic:
         return ctx.robot.max_v_mps * factor
 
     def evaluate(self, ctx: CriticContext) -> CriticResult:
+        v = np.ascontiguousarray(ctx.rollouts.v_mps, dtype=np.float64)
+        wanted = self.wanted_speed(ctx)
+        out = np.empty(v.shape[0])
+        _speed_error(v, float(wanted), float(min(wanted, ctx.robot.max_reverse_mps)), float(ctx.robot.max_v_mps),
+                     float(self.config.reverse_penalty), out)
+        return CriticResult(out)
+
+    def reference(self, ctx: CriticContext) -> np.ndarray:
+        """The same cost in plain numpy, ``wanted_speed`` included (the kernels must equal it bit for bit)."""
+        c = self.config
+        remaining = ctx.local_path.remaining_m + ctx.local_path.offset_m
+        factor = min(1.0, remaining / c.slowdown_radius_m)
+        n_turn = int(math.ceil(c.turn_lookahead_m / ctx.local_path.spacing_m)) + 1 if c.turn_lookahead_m > 0 else 0
+        headings = ctx.local_path.headings[:n_turn]
+        if len(headings):
+            turn = float(np.abs(wrap_angle(headings - ctx.pose.yaw_rad)).max())
+            factor = min(factor, 1.0 - (1.0 - c.min_speed_fraction) * min(1.0, turn / c.turn_slowdown_rad))
+        if c.clearance_slowdown_m > 0 and math.isfinite(ctx.start_dist_m):
+            clearance = ctx.start_dist_m - ctx.robot.inscribed_radius_m
+            factor = min(factor, 1.0 - (1.0 - c.min_speed_fraction) * min(1.0, max(0.0, 1.0 - clearance
+                                                                                      / c.clearance_slowdown_m)))
+        wanted = ctx.robot.max_v_mps * factor
         v = ctx.rollouts.v_mps
         max_v = ctx.robot.max_v_mps
-        wanted = self.wanted_speed(ctx)
         forward = np.abs(v - wanted) / max_v
         reverse = self.config.reverse_penalty + np.abs(-v - min(wanted, ctx.robot.max_reverse_mps)) / max_v
-        return CriticResult(np.where(v < 0.0, reverse, forward))
+        return np.where(v < 0.0, reverse, forward)
 
     def observe(self, chosen_v_mps, chosen_omega_radps, pose, now_s) -> None:
         pass
+
+
+@numba.njit(cache=True, nogil=True)
+def _largest_turn(headings, yaw):  # pragma: no cover - compiled
+    """max |wrap_angle(heading - yaw)| (numpy's floor modulo, as wrap_angle computes it on arrays)."""
+    turn = 0.0
+    for i in range(headings.shape[0]):
+        a = abs((headings[i] - yaw + math.pi) % (2.0 * math.pi) - math.pi)
+        if a > turn or a != a:
+            turn = a
+    return turn
+
+
+@numba.njit(cache=True, nogil=True)
+def _speed_error(v, wanted, wanted_reverse, max_v, reverse_penalty, out):  # pragma: no cover - compiled
+    """|v - wanted| / max_v forwards; reverse_penalty + |-v - wanted_reverse| / max_v reversing."""
+    for k in range(v.shape[0]):
+        if v[k] < 0.0:
+            out[k] = reverse_penalty + abs(-v[k] - wanted_reverse) / max_v
+        else:
+            out[k] = abs(v[k] - wanted) / max_v
