@@ -133,3 +133,19 @@ def test_incremental_changes_equal_full_recompute(unknown_is_lethal):
         ys, xs = np.nonzero(before_pass != layers.passable)
         assert len(ys) > 0
         assert ys.min() >= box[0] and ys.max() < box[1] and xs.min() >= box[2] and xs.max() < box[3]
+
+
+def test_far_side_convention_adds_half_a_cell():
+    tri = np.full((41, 41), FREE, dtype=np.uint8)
+    tri[20, 20] = OCCUPIED
+    centre = PlanningLayers(tri, RES, RADII)
+    far = PlanningLayers(tri, RES, InflationRadii.of(RobotGeometry(), 0.02, slack_m=RES / 2))
+    d = brute_distance_m(tri)
+    np.testing.assert_array_equal(far.lethal, d + RES / 2 <= 0.31 + 1e-9)
+    assert centre.lethal[20, 26] and not far.lethal[20, 26]        # 0.30 m: lethal from the centre, not from the far side
+    assert far.lethal[20, 25]
+    assert (far.lethal <= centre.lethal).all()
+    from runtime.mapping.config import MappingConfig
+    assert MappingConfig(lethal_from="far_side").lethal_slack_m == pytest.approx(0.025)
+    with pytest.raises(ValueError):
+        MappingConfig(lethal_from="edge")

@@ -118,3 +118,17 @@ def test_config_rejects_bad_values():
         ProjectionConfig(bin_width_deg=0.7)        # does not divide 360
     with pytest.raises(ValueError):
         ProjectionConfig(z_min_m=1.0, z_max_m=0.5)
+
+
+def test_a_bins_range_is_its_nearest_surface_denoised():
+    # 40 noisy returns of one wall 2 m away (sigma 1.5 cm, as a VLP-16 bin holds), and a second wall 0.3 m behind:
+    # the bare minimum lies ~2 sigma short of the wall; the nearest surface's mean is the wall itself
+    rng = np.random.default_rng(2)
+    r = np.concatenate([2.0 + 0.015 * rng.standard_normal(40), 2.3 + 0.015 * rng.standard_normal(40)])
+    a = np.full(r.size, 0.002)
+    x, y, z = r * np.cos(a), r * np.sin(a), np.full(r.size, 0.4)
+    denoised = Projector(ProjectionConfig(bin_width_deg=1.0)).project(cloud_rev(x, y, z))
+    bare = Projector(ProjectionConfig(bin_width_deg=1.0, surface_window_m=0.0)).project(cloud_rev(x, y, z))
+    k = bin_of(Projector(ProjectionConfig(bin_width_deg=1.0)), 0.002)
+    assert abs(denoised.ranges_m[k] - 2.0) < 0.006
+    assert bare.ranges_m[k] == pytest.approx(np.hypot(x[:40], y[:40]).min(), abs=1e-6) and bare.ranges_m[k] < 1.975

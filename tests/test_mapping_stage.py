@@ -182,3 +182,31 @@ def test_incremental_reach_equals_a_fresh_computation():
     fresh = Reachability(2).field(stage.layers.passable.copy(), seeds, 0.05)
     np.testing.assert_array_equal(s.reach_m, fresh)
     assert np.isfinite(fresh).sum() > 2000
+
+
+def wall_scans(n_scans: int, sigma_m: float, seed: int = 0):
+    """Planar scans from the origin of a wall whose face is the cell edge x = 1.0 m, |bearing| < 30 deg, with
+    Gaussian range noise; the other beams return nothing."""
+    rng = np.random.default_rng(seed)
+    angles = -math.pi + (np.arange(720) + 0.5) * (2 * math.pi / 720)
+    on_wall = np.abs(angles) < math.radians(30)
+    for i in range(n_scans):
+        r = np.where(on_wall, 1.0 / np.cos(angles) + sigma_m * rng.standard_normal(720), np.nan)
+        yield PlanarScan(stamp_s=0.1 * (i + 1), angles_rad=angles, ranges_m=r, no_return=~on_wall, max_range_m=4.0)
+
+
+@pytest.mark.parametrize("offset_m, front_occupied", [(0.03, False), (0.0, True)])
+def test_noise_does_not_thicken_walls_with_the_hit_offset(offset_m, front_occupied):
+    stage = MapStage(MappingConfig(hit_offset_m=offset_m))
+    poses = PoseBuffer()
+    poses.add(Pose2D(0.0, 0.0, 0.0, 0.0))
+    poses.add(Pose2D(10.0, 0.0, 0.0, 0.0))
+    for scan in wall_scans(30, 0.015):
+        stage.step(scan, poses, scan.stamp_s)
+    g, tri = stage.grid.geometry, stage.grid.tri
+    rows = slice(*(g.cell_of(0.0, y)[0] for y in (-0.4, 0.4)))
+    face = g.cell_of(1.0 + 1e-6, 0.0)[1]                      # the wall's first cell: x in [1.00, 1.05)
+    assert (tri[rows, face] == OCCUPIED).mean() > 0.95           # the wall is where the scan hit ...
+    in_front = (tri[rows, face - 1] == OCCUPIED).mean()          # ... and the free cell before its face:
+    assert (in_front < 0.1) if not front_occupied else (in_front > 0.5), in_front
+    assert (tri[rows, face - 3] == FREE).all()

@@ -1,6 +1,6 @@
 """Timing and information-gain helpers for ``hexplore bench latency`` (the lead's command and committed scene).
 
-- ``warm_up()``: JIT-compiles every numba kernel of the map stage (call once at start-up; with ``cache=True`` a
+- ``warm_up()``: JIT-compiles every numba kernel of the map stage (the projection's included) (call once at start-up; with ``cache=True`` a
   warm cache makes it ~0.1 s, a cold one ~5 s).
 - ``bench_map_update(scene, reps)``: ms per ``MapStage.step`` (one revolution: projection, pose lookup, ray update,
   entropy, inflation, reachability, and the snapshot copies), after integrating ``scene.prefill`` scans untimed.
@@ -53,6 +53,8 @@ def warm_up() -> float:
     poses = full_pose_buffer([Pose2D(0.0, 0.0, 0.0, 0.0), Pose2D(0.1, 0.01, 0.0, 0.0)])
     stage.step(scan, poses, 0.1)
     stage.step(scan, poses, 0.1)
+    pts = np.array([1.0, 0.0, 2.0]), np.array([0.0, 1.0, 0.0]), np.array([0.5, 0.5, 0.05])
+    stage.projector.project_points(*pts, np.zeros(3), 0.1, 0.0, 0.1)      # the revolution path's kernel too
     return time.perf_counter() - t0
 
 

@@ -26,6 +26,8 @@ class ProjectionConfig:
     bin_width_deg: float = 0.5     # azimuth bin; 0.5 deg = 3.5 cm between beams at 4 m, finer than a 5 cm cell
     min_range_m: float = 0.30      # horizontal range; closer returns are unreliable (paper: min 0.3 m)
     max_range_m: float = 4.00      # effective range: nothing nearer -> the bin is a "no return" (full mapping)
+    surface_window_m: float = 0.08  # a bin's range is the mean of its returns within this of the nearest one (the
+                                    # nearest surface, denoised: ~5 sigma of the VLP-16's noise); 0 = the nearest
     # The robot's own body in base_link (Scout-Mini 0.612 x 0.580 m plus a margin for cables and mounts). Returns
     # inside it are dropped; a bin whose in-band returns all hit the body is occluded (NaN), never "no return".
     self_x_m: tuple[float, float] = (-0.36, 0.36)
@@ -39,6 +41,8 @@ class ProjectionConfig:
             raise ValueError("need 0 <= min_range_m < max_range_m")
         if not self.z_min_m < self.z_max_m:
             raise ValueError("need z_min_m < z_max_m")
+        if self.surface_window_m < 0:
+            raise ValueError("surface_window_m must be >= 0")
         if abs(360.0 / self.bin_width_deg - round(360.0 / self.bin_width_deg)) > 1e-9:
             raise ValueError("bin_width_deg must divide 360")
 
@@ -69,6 +73,27 @@ class BoundaryConfig:
 
 @dataclass(frozen=True)
 class MappingConfig:
+    """The map stage. Two settings place walls where they are rather than where noise and the grid put them:
+
+    ``hit_offset_m`` (0.03, about 2 sigma of the range noise: the VLP-16's +-3 cm typical accuracy read as 2 sigma,
+    the simulator's default): a return marks the cell this far beyond the measured point, along the beam, and the
+    beam clears the cells before that. Every cell a scan's beam ends in is a hit for that scan (hit wins over the
+    misses of other beams, OctoMap's rule), so with noise about half the returns of a wall whose face lies on a cell
+    edge fell in the free cell in front of it, which then read occupied on nearly every scan: walls one cell thick
+    too many on each side, doors and corridors 10 cm narrower than they are (a 0.65 m corridor closed, 0.70 m doors
+    shut). Past the measured point by 2 sigma, a return falls short of the face about 2 % of the time; one that
+    falls past the wall's first cell leaves it to the other beams of the scan. Measured on 16 dev maps (scan2d):
+    maps explored to 95 % went from 9 to 11 of 16 for ``frontier`` and 8 to 11 for ``nearest``, false-free cells
+    at most 0.4 % (the benchmark allows 3 %), no collision. 0 = the return's own cell.
+
+    ``lethal_from``: inflation compares the distance between cell centres with inscribed radius + margin
+    (costmap_2d's convention, ``"centre"``). ``"far_side"`` adds half a cell first, so a cell is lethal only when
+    even its side away from the obstacle is within reach ("the centre anywhere in this cell collides"). In an
+    aligned map whose walls lie on cell edges the centre convention already measures to half a cell behind the
+    face; on the robot's odom grid, rotated against the walls, it does not, and doors 0.70 m wide stay closed
+    that the ground truth calls passable. ``far_side`` opens them for the planner, but the controller, which checks
+    the exact rectangle against whole occupied cells, then stalls at them (he_98740: 22 failed goals, no coverage
+    gained), so the default stays ``"centre"`` until its footprint test is finer than a cell."""
     resolution_m: float = 0.05
     mode: Literal["full", "semi"] = "full"   # full: no-return beams clear to max range; semi: they are ignored
     # full mode: a no-return beam stops at the first cell already OCCUPIED (it cannot have passed through it), so
@@ -83,10 +108,13 @@ class MappingConfig:
     initial_size_m: float = 20.0   # the grid starts as a square this wide centred on the odom origin ...
     grow_margin_m: float = 6.0     # ... and grows in steps of at least this much whenever a scan nears its edge
     inflation_margin_m: float = 0.02      # lethal = inscribed radius (0.29) + this
+    lethal_from: Literal["centre", "far_side"] = "centre"   # where a cell's distance to an obstacle cell's centre
+                                          # is measured from (see above)
     unknown_is_lethal: bool = False       # planners decide unknown themselves from tri/cost; True marks it lethal
     reach_seed_radius_m: float = 0.35     # if the robot's cell is not passable, seed reach from the nearest one
     reach_coarsen: int = 2                # reachability on 2x2 blocks (0.1 m): 4x faster, +-0.1 m; 1 = exact
                                           # distances (connectivity is exact either way; only 1 or 2)
+    hit_offset_m: float = 0.03            # a return marks the cell this far beyond it along the beam (see above)
     max_pose_extrapolation_s: float = 0.15   # scans newer than the last odometry pose by more than this: skipped
     projection: ProjectionConfig = field(default_factory=ProjectionConfig)
     boundary: BoundaryConfig = field(default_factory=BoundaryConfig)
@@ -98,6 +126,10 @@ class MappingConfig:
             raise ValueError("reach_coarsen must be 1 or 2")
         if self.inflation_margin_m < 0:
             raise ValueError("inflation_margin_m must be >= 0")
+        if self.lethal_from not in ("centre", "far_side"):
+            raise ValueError("lethal_from must be 'centre' or 'far_side'")
+        if not 0.0 <= self.hit_offset_m <= self.resolution_m:
+            raise ValueError("hit_offset_m must be in [0, resolution_m]")
         probs = (self.p_clamp_min, self.p_miss, self.p_free, self.p_occupied, self.p_hit, self.p_clamp_max)
         if not all(0.0 < p < 1.0 for p in probs):
             raise ValueError("probabilities must lie in (0, 1)")
@@ -105,6 +137,11 @@ class MappingConfig:
             raise ValueError("need p_clamp_min < p_miss < 0.5 < p_hit < p_clamp_max")
         if not (self.p_clamp_min < self.p_free < 0.5 < self.p_occupied < self.p_clamp_max):
             raise ValueError("need p_clamp_min < p_free < 0.5 < p_occupied < p_clamp_max")
+
+    @property
+    def lethal_slack_m(self) -> float:
+        """What inflation adds to centre-to-centre distances (``lethal_from``)."""
+        return 0.5 * self.resolution_m if self.lethal_from == "far_side" else 0.0
 
     # Log-odds forms used by the kernels (l = log(p / (1 - p)); prior p = 0.5 is l = 0).
     @property

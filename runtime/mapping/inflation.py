@@ -42,11 +42,13 @@ MAX_RAMP_COST = 252
 class InflationRadii:
     lethal_m: float     # robot centre closer than this to an obstacle collides (inscribed radius + margin)
     ramp_m: float       # cost falls to 0 here (circumscribed radius)
+    slack_m: float = 0.0    # added to every centre-to-centre distance first: 0 measures from the cell's centre,
+                            # half a cell from its far side (``MappingConfig.lethal_from``)
 
     @classmethod
-    def of(cls, robot: RobotGeometry, margin_m: float) -> "InflationRadii":
+    def of(cls, robot: RobotGeometry, margin_m: float, slack_m: float = 0.0) -> "InflationRadii":
         lethal = robot.inscribed_radius_m + margin_m
-        return cls(lethal_m=lethal, ramp_m=max(robot.circumscribed_radius_m, lethal))
+        return cls(lethal_m=lethal, ramp_m=max(robot.circumscribed_radius_m, lethal), slack_m=slack_m)
 
     def pad_cells(self, resolution_m: float) -> int:
         """How far (cells) a changed cell's influence on lethal/cost reaches."""
@@ -157,7 +159,7 @@ class PlanningLayers:
         self.radii = radii
         self.unknown_is_lethal = unknown_is_lethal
         self._far = int(math.floor((radii.ramp_m / resolution_m) ** 2)) + 1
-        d = np.sqrt(np.arange(self._far + 1, dtype=np.float64)) * resolution_m
+        d = np.sqrt(np.arange(self._far + 1, dtype=np.float64)) * resolution_m + radii.slack_m
         self._lethal_lut = d <= radii.lethal_m
         span = max(radii.ramp_m - radii.lethal_m, 1e-9)
         ramp = np.rint(np.clip((radii.ramp_m - d) * (MAX_RAMP_COST / span), 0, MAX_RAMP_COST)).astype(np.uint8)

@@ -7,7 +7,11 @@ Per point (vectorised numpy, no Python loop over points):
 - horizontal range r = hypot(x, y); a return with min_range <= r <= max_range is valid.
 
 Per azimuth bin (``bin_width_deg``, bin b covers [-pi + b*w, -pi + (b+1)*w), reported at its centre):
-- range = the nearest valid return;
+- range = the nearest surface: the mean of the valid returns within ``surface_window_m`` of the nearest one. A
+  bin holds ~40 returns of one wall (16 lasers, 2-3 firings); the minimum of 40 noisy ranges lies ~2 sigma short
+  of the wall (3.3 cm measured in the simulator at sigma 1.5 cm), which marked the free cell in front of every
+  wall occupied. The mean of the nearest cluster is the wall, and a farther surface (more than the window behind)
+  never mixes in. ``surface_window_m = 0`` keeps the bare nearest return;
 - no valid return, but an in-band return on the body or closer than min_range: the beams were blocked, the bin
   is unknown (NaN, ``no_return`` False) -- clearing through the body would invent free space;
 - otherwise ``no_return`` (nothing within the effective range: the full-mapping input).
@@ -19,6 +23,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from ..frames import Transform3D
@@ -56,7 +61,7 @@ class Projector:
         n = self.n_bins
         idx = np.flatnonzero((z >= c.z_min_m) & (z <= c.z_max_m))
         xb, yb, zb = x[idx], y[idx], z[idx]
-        r2 = xb * xb + yb * yb                      # squared ranges: one sqrt per bin instead of per point
+        r2 = xb * xb + yb * yb                      # squared ranges: sqrt only for the returns a bin averages
         with np.errstate(invalid="ignore"):          # NaN points cast to some int, clipped, never valid
             b = ((np.arctan2(yb, xb) + math.pi) * (1.0 / self.bin_width_rad)).astype(np.int64)
         np.clip(b, 0, n - 1, out=b)                 # arctan2 == pi lands on the last bin; NaN points anywhere
@@ -64,12 +69,10 @@ class Projector:
                 & (zb <= c.self_z_max_m))
         near = r2 < c.min_range_m ** 2
         valid = ~body & ~near & (r2 <= c.max_range_m ** 2)      # NaN compares False: never valid
-        nearest2 = np.full(n, np.inf, dtype=r2.dtype)
-        np.minimum.at(nearest2, b[valid], r2[valid])
+        ranges = _surface_ranges(b, r2.astype(np.float64), valid, n, float(c.surface_window_m))
         occluded = np.zeros(n, dtype=bool)
         occluded[b[body | near]] = True
-        has_range = np.isfinite(nearest2)
-        ranges = np.where(has_range, np.sqrt(nearest2.astype(np.float64)), np.nan)
+        has_range = np.isfinite(ranges)
         no_return = ~has_range & ~occluded
         bin_t = self._bin_times(b, t[idx], start_s, end_s)
         return PlanarScan(stamp_s=stamp_s, angles_rad=self.angles_rad, ranges_m=ranges, no_return=no_return,
@@ -91,3 +94,34 @@ class Projector:
         idx = np.arange(self.n_bins)
         bin_t[~have] = np.interp(idx[~have], idx[have], bin_t[have], period=self.n_bins)
         return bin_t
+
+
+@numba.njit(cache=True, nogil=True)
+def _surface_ranges(bins, r2, valid, n, window):  # pragma: no cover - compiled
+    """Per bin: the mean range of its valid returns within ``window`` of its nearest one (the nearest return
+    itself when ``window`` is 0); NaN for bins without a valid return. Two passes over the points in numba: the
+    per-bin minimum as ``np.minimum.at`` would find it (which costs more than both passes together)."""
+    nearest2 = np.full(n, np.inf)
+    for i in range(bins.shape[0]):
+        if valid[i] and r2[i] < nearest2[bins[i]]:
+            nearest2[bins[i]] = r2[i]
+    out = np.full(n, np.nan)
+    if window <= 0.0:
+        for k in range(n):
+            if nearest2[k] < np.inf:
+                out[k] = math.sqrt(nearest2[k])
+        return out
+    limit2 = np.empty(n)
+    for k in range(n):
+        limit2[k] = (math.sqrt(nearest2[k]) + window) ** 2 if nearest2[k] < np.inf else -1.0
+    total = np.zeros(n)
+    count = np.zeros(n, dtype=np.int64)
+    for i in range(bins.shape[0]):
+        k = bins[i]
+        if valid[i] and r2[i] <= limit2[k]:
+            total[k] += math.sqrt(r2[i])
+            count[k] += 1
+    for k in range(n):
+        if count[k] > 0:
+            out[k] = total[k] / count[k]
+    return out

@@ -68,7 +68,7 @@ class MapStage:
         self.robot = robot or RobotGeometry()
         self.projector = Projector(self.config.projection, mount)
         self.grid = LogOddsGrid(self.config, geometry)     # default: initial_size_m square about the odom origin
-        self.radii = InflationRadii.of(self.robot, self.config.inflation_margin_m)
+        self.radii = InflationRadii.of(self.robot, self.config.inflation_margin_m, self.config.lethal_slack_m)
         self.layers = PlanningLayers(self.grid.tri, self.config.resolution_m, self.radii,
                                      self.config.unknown_is_lethal)
         self._reach = Reachability(self.config.reach_coarsen)
@@ -102,6 +102,8 @@ class MapStage:
         except PoseUnavailable:
             return self._skip("pose_unavailable")
         heading = pyaw + angles
+        if self.config.hit_offset_m > 0:
+            ranges = np.where(hit, ranges + self.config.hit_offset_m, ranges)
         ex = px + ranges * np.cos(heading)
         ey = py + ranges * np.sin(heading)
         before = self.grid.shape
