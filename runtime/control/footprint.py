@@ -16,6 +16,10 @@ The same pass reads the planner's cost layer (``MapSnapshot.cost``: ramp, lethal
 centre, for the inflation critic. ``clear_padding`` finds how deep inside its padding the robot already stands (the
 controller never lets a rollout go deeper), and ``count_hits`` counts the poses of each rollout that touch at a
 given padding (the padding-escape critic's measure of how long a rollout stays inside).
+
+The window itself (crop, cost crop, next-occupied table, distance transform) is built in one compiled pass; the
+distance transform is exact (integer squared distances, one rounding to float32), so a window is the same bytes
+every time it is built from the same map, which OpenCV's default IPP path did not guarantee.
 """
 from __future__ import annotations
 
