@@ -125,3 +125,17 @@ def test_the_manual_bytes_through_the_fast_path():
     r = FAST.decode(can.Message(arbitration_id=c.ODOMETRY, data=struct.pack(">ii", 123456, -62),
                                 is_extended_id=False))
     assert r.signals == {"left_odometer_m": 123456 * 0.001, "right_odometer_m": -62 * 0.001}
+
+
+def test_a_frame_copies_as_a_plain_message_with_its_own_payload():
+    import copy
+    frame = FAST.motion_command(0.25, -0.5, timestamp=12.5)
+    plain = can.Message(arbitration_id=frame.arbitration_id, data=bytes(frame.data), is_extended_id=False,
+                        is_rx=False, timestamp=12.5)
+    mine, theirs = copy.deepcopy(frame), copy.deepcopy(plain)
+    assert type(mine) is can.Message and mine.data is not frame.data
+    for name in can.Message.__slots__:
+        if not name.startswith("__"):
+            assert getattr(mine, name) == getattr(theirs, name), name
+    frame.data[0] ^= 0xFF                               # the copy does not share the payload
+    assert mine.data == theirs.data

@@ -16,6 +16,7 @@ supported" instead of being misdecoded (V1 reuses 0x211 for something else, so o
 """
 from __future__ import annotations
 
+import copy
 import functools
 import math
 import struct
@@ -85,6 +86,23 @@ def fault_flags(fault_code: int) -> dict[str, bool]:
     both = ((fault_code >> 8) | fault_code) & 0xFF
     return {"battery_fault": bool(both & 0x01), "battery_warning": bool(both & 0x02),
             "rc_signal_loss": bool(both & 0x04)}
+
+
+class Frame(can.Message):
+    """The ``can.Message`` the codec builds. python-can's virtual bus deep-copies every frame once per receiver;
+    ``can.Message.__deepcopy__`` copies the payload through ``copy.deepcopy``'s generic reduce path, which costs
+    more than the rest of sending. This copy is the same plain ``can.Message``, field for field, with its own
+    payload, built directly."""
+    __slots__ = ()
+
+    def __deepcopy__(self, memo) -> can.Message:
+        channel = self.channel if isinstance(self.channel, (str, int, type(None))) else copy.deepcopy(self.channel,
+                                                                                                      memo)
+        return can.Message(timestamp=self.timestamp, arbitration_id=self.arbitration_id,
+                           is_extended_id=self.is_extended_id, is_remote_frame=self.is_remote_frame,
+                           is_error_frame=self.is_error_frame, channel=channel, dlc=self.dlc,
+                           data=bytearray(self.data), is_fd=self.is_fd, is_rx=self.is_rx,
+                           bitrate_switch=self.bitrate_switch, error_state_indicator=self.error_state_indicator)
 
 
 @functools.lru_cache(maxsize=4)
@@ -225,14 +243,13 @@ class ScoutCodec:
         return Decoded(fid, m.name, dict(values))
 
     # --- encoding -------------------------------------------------------------------------------------------
-    def encode(self, frame_id: int, signals: dict, *, timestamp: float = 0.0) -> can.Message:
+    def encode(self, frame_id: int, signals: dict, *, timestamp: float = 0.0) -> Frame:
         """A V2 frame from SI values; signals left out are 0. Out-of-range values raise (cantools strict)."""
         layout = self._fast.get(frame_id)
         data = layout.encode(signals) if layout is not None else None
         if data is None:
             data = self.encode_reference(frame_id, signals)
-        return can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, is_rx=False,
-                           timestamp=timestamp)
+        return Frame(arbitration_id=frame_id, data=data, is_extended_id=False, is_rx=False, timestamp=timestamp)
 
     def encode_reference(self, frame_id: int, signals: dict) -> bytes:
         """The frame's bytes through cantools alone (strict): the reference the fast path must equal."""
