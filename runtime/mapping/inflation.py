@@ -1,6 +1,7 @@
 """The inflated planning grid: where the robot's centre may go, and what it costs to go near obstacles.
 
-Distances are centre-to-centre from a cell to the nearest OCCUPIED cell (costmap_2d's convention).
+Distances are centre-to-centre from a cell to the nearest OCCUPIED cell (costmap_2d's convention), plus
+``InflationRadii.slack_m`` (0 by default; half a cell with ``MappingConfig.lethal_from = "far_side"``).
 
 - ``lethal``: distance <= inscribed radius + ``inflation_margin_m`` (0.29 + 0.02 m for the Scout-Mini); with
   ``unknown_is_lethal`` also every UNKNOWN cell.
