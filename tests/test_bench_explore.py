@@ -47,6 +47,9 @@ def test_bench_explore_writes_recomputable_files(cli, tmp_path):
         if s["distance_to_target_m"] is not None:
             assert s["distance_to_target_m"] <= s["path_length_m"] + 1e-6
         assert s["decisions"] >= 1 and s["decision_ms_p50"] is not None
+    by = {r["explorer"]: r for r in rows["rows"]}
+    assert 1 <= by["frontier"]["rescues"] <= by["frontier"]["decisions"]     # every frontier goal is a rescue's
+    assert by["nearest"]["rescues"] == 0
     assert cv2.imread(str(out / "coverage_vs_distance.png")) is not None
     table = {line.split()[0]: line for line in proc.stdout.splitlines() if line.startswith(("frontier", "nearest"))}
     assert set(table) == {"frontier", "nearest"}                         # the per-explorer summary is printed

@@ -54,6 +54,7 @@ class FrontierExplorer:
         self._done: Done | None = None
         self.last: Considered | None = None
         self.last_result: RescueResult | None = None
+        self.rescues = 0                         # goals the rescue pipeline chose (summary.json's ``rescues``)
 
     @property
     def current_goal(self) -> Goal | None:
@@ -125,6 +126,7 @@ class FrontierExplorer:
         self._current = goal
         self._target = result.centres_xy_m[best].copy()
         self.last = Considered(status="goal", skipped=tuple(skipped), chosen=best, **view)
+        self.rescues += 1
         return goal
 
     def _first_usable(self, snapshot: MapSnapshot, result: RescueResult, skipped: np.ndarray
