@@ -51,6 +51,8 @@ def test_sim_out_files_follow_the_contract(cli, tmp_path):
                      "coverage_curve.json"}                     # the same set as a bench explore run
     runtime_map = load_map(out / "map.yaml")             # the runtime's own map reads back as a map_server map
     assert np.sum(runtime_map.tri == FREE) > 0.2 * free.sum()
+    drift_cm = float(proc.stdout.split("odometry drift ")[1].split(" cm")[0])   # reported with odometry
+    assert drift_cm == pytest.approx(s["details"]["odometry_drift_m"] * 100, abs=0.06) and drift_cm < 5.0
 
 
 def test_lockstep_run_is_deterministic_for_a_seed(tmp_path):

@@ -106,6 +106,8 @@ def _sim(args) -> int:
     line = (f"{spec.map_yaml.stem}/{spec.explorer}: {result.termination} after {result.sim_s:.1f} s sim "
             f"({result.sim_s / max(result.wall_s, 1e-9):.1f}x real time), {len(result.runtime.autonomy.decisions)} "
             f"decisions, {result.collisions} collisions")
+    if spec.localization == "odometry":
+        line += f", odometry drift {result.odometry_drift_m * 100:.1f} cm"
     if args.out is not None:
         summary = write_outputs(args.out, result, args.mode)
         line += (f"; coverage {summary['coverage']:.3f} of free cells (observable {summary['observable_fraction']:.3f}),"
