@@ -55,6 +55,8 @@ def register(commands) -> None:
         register_bench_latency(commands)
     from .bench_sim import register_bench_sim
     register_bench_sim(commands)
+    from .maps_import import register_maps
+    register_maps(commands)
 
     demo = commands.top("demo", "explore the bundled map in the simulator and write the map picture", _demo)
     demo.add_argument("--out", type=Path, default=Path("out/demo"), metavar="DIR")
