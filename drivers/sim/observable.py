@@ -57,8 +57,10 @@ def reachable_centres(truth: MapFile, clearance_m: float) -> np.ndarray:
     return labels == labels[row, col]
 
 
-def observable_fraction(truth: MapFile, clearance_m: float, max_range_m: float, sample_m: float = 0.2,
-                        n_rays: int = 720) -> float:
+def observable_mask(truth: MapFile, clearance_m: float, max_range_m: float, sample_m: float = 0.2,
+                    n_rays: int = 720) -> np.ndarray:
+    """bool (H, W), image rows: the free cells some reachable pose sees within range (the training env's 95 %
+    target counts these)."""
     free = truth.tri == FREE
     reach = reachable_centres(truth, clearance_m)
     step = max(1, int(round(sample_m / truth.resolution_m)))
@@ -70,5 +72,11 @@ def observable_fraction(truth: MapFile, clearance_m: float, max_range_m: float, 
     sx = np.append(sx, col).astype(np.float64)
     visible = np.zeros_like(free)
     _mark(free, visible, sy, sx, n_rays, max_range_m / truth.resolution_m)
-    n_free = int(free.sum())
-    return float(np.sum(visible & free)) / n_free if n_free else 0.0
+    return visible & free
+
+
+def observable_fraction(truth: MapFile, clearance_m: float, max_range_m: float, sample_m: float = 0.2,
+                        n_rays: int = 720) -> float:
+    n_free = int(np.sum(truth.tri == FREE))
+    visible = observable_mask(truth, clearance_m, max_range_m, sample_m, n_rays)
+    return float(np.sum(visible)) / n_free if n_free else 0.0

@@ -1,0 +1,497 @@
+"""The training environment: a Gymnasium ``Env`` in which one step is one goal action (Yan et al. 2023, eq. 7).
+
+Everything the robot runs is the runtime's own code, driven faster than real time:
+- the map is ``runtime.mapping.MapStage`` (full mapping, inflation, reachability) in ``odom`` (the start pose),
+  fed by the simulator's ``scan2d`` ray caster with its range noise (``drivers.sim.scan2d.SimScan2d``);
+- the observation is ``runtime.policy.observation`` and the 81-action validity mask ``runtime.policy.validity``
+  (returned with every observation as ``mask``: the learner's target max runs over valid actions only);
+- a valid action's goal goes through the shared goal adapter and ``runtime.planning.AStarPlanner``; the robot then
+  moves along the path (turning in place at its vertices), with a scan every ``scan_spacing_m`` and one at the goal.
+  The exact footprint is checked against the truth every ``collision_step_m`` and at every 15 deg of a turn: a
+  contact is a collision (penalty, the episode ends, the robot stays at its last free pose);
+- when no action is valid (a dead end, everything seen), the runtime's frontier rescue (``FrontierExplorer``) picks
+  the goal; its path and turning are charged to the step that led there, its entropy gain is not rewarded (the
+  paper excludes rescue rewards; a free rescue is a reward hack).
+
+Reward: ``entropy_per_bit * (-dH) - path_per_m * path - turn_per_rad * |dheading| (+ completion_bonus)``, with
+``dH`` the log-odds grid's entropy change in bits over the step's own scans. An invalid action costs
+``invalid_penalty`` and does not move the robot. Termination: ``target_coverage`` of the observable free cells
+(``drivers.sim.observable``) known free, or no frontier left; truncation at ``max_path_m`` travelled or
+``max_steps`` steps. Deterministic for a seed: the map, the start pose and the sensor noise all come from it.
+
+The motion is idealised (the path is followed exactly; no DWA): the env's fast moves are for training only, and
+every closed-loop benchmark runs the real controller in the simulator.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from drivers.sim.observable import observable_mask, reachable_centres
+from drivers.sim.scan2d import SimScan2d
+from drivers.sim.sim_config import SimSensorConfig
+from drivers.sim.world import World
+from runtime.explore.base import make_explorer
+from runtime.explore.config import ExploreConfig
+from runtime.explore.frontier import FrontierExplorer
+from runtime.explore.goal_adapter import GoalAdapter
+from runtime.frames import Transform2D
+from runtime.mapping.config import MappingConfig
+from runtime.mapping.mapio import FREE, MapFile, load_map
+from runtime.mapping.pose_buffer import PoseBuffer
+from runtime.mapping.snapshot import MapSnapshot
+from runtime.mapping.stage import MapStage
+from runtime.messages import Done, Goal, Pose2D
+from runtime.planning.astar import AStarPlanner
+from runtime.planning.failures import PlanningFailure
+from runtime.policy.actions import N_ACTIONS, action_table
+from runtime.policy.config import PolicyConfig
+from runtime.policy.observation import ObservationBuilder, ObservationSpec
+from runtime.policy.validity import Validity, action_validity
+from runtime.robot import RobotGeometry
+
+from .env_maps import map_splits  # noqa: F401  (re-exported: the trainer's entry point for the splits)
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    entropy_per_bit: float = 5e-5      # 0.02 per m^2 resolved (400 cells of 1 bit each)
+    path_per_m: float = 0.05
+    turn_per_rad: float = 0.01
+    completion_bonus: float = 1.0
+    invalid_penalty: float = 0.5
+    collision_penalty: float = 1.0
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    layout: str = "rings"                  # action layout (runtime/policy/actions.py)
+    window_m: float = 12.6                 # observation window (runtime/policy/observation.py)
+    scan_spacing_m: float = 0.4            # a scan every this much travel (and one at the goal)
+    collision_step_m: float = 0.1          # footprint checks along the path
+    lookahead_m: float = 1.0               # after each scan the path this far ahead must still be clear
+    target_coverage: float = 0.95          # of the observable free cells: the episode is done
+    max_path_m: float = 400.0              # truncation: travelled distance
+    max_steps: int = 300                   # truncation: steps
+    max_rescues_per_step: int = 4          # rescues chained inside one step before giving the policy a turn
+    random_start: bool = True              # a random clear start pose per episode (False: the map's own start)
+    start_clearance_m: float = 0.5         # random starts this far from walls (the robot can turn there)
+    map_cache: int = 32                    # maps (with their observable masks) kept loaded
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    mapping: MappingConfig = field(default_factory=MappingConfig)
+    sensor: SimSensorConfig = field(default_factory=lambda: SimSensorConfig(sensor="scan2d"))
+    explore: ExploreConfig = field(default_factory=ExploreConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+
+    def policy_config(self) -> PolicyConfig:
+        from dataclasses import replace
+        return replace(self.policy, layout=self.layout, window_m=self.window_m)
+
+
+@dataclass
+class _Episode:
+    truth: MapFile
+    world: World
+    scanner: SimScan2d
+    stage: MapStage
+    poses: PoseBuffer
+    odom_of_map: Transform2D
+    observable_rc: tuple[np.ndarray, np.ndarray]   # truth image (rows, cols) of the observable free cells
+    rescuer: FrontierExplorer
+    experts: dict
+    pose_map: tuple[float, float, float]
+    snapshot: MapSnapshot | None = None
+    validity: Validity | None = None
+    cov_index: tuple | None = None                  # (geometry, iy, ix, inside) for the coverage lookup
+    t_s: float = 0.0
+    steps: int = 0
+    path_m: float = 0.0
+    rescues: int = 0
+    scrapes: int = 0                                # footprint corners on a wall while the body is clear
+    turn_contacts: int = 0                          # spins in place the footprint could not make (see _follow)
+    coverage: float = 0.0
+    dist_to_target_m: float | None = None
+    done: bool = False
+
+
+class ExploreEnv(gym.Env):
+    metadata = {"render_modes": []}
+
+    def __init__(self, maps: list[Path] | list[str], config: EnvConfig | None = None, seed: int = 0) -> None:
+        if not maps:
+            raise ValueError("ExploreEnv needs at least one map")
+        self.maps = [Path(m) for m in maps]
+        self.config = config or EnvConfig()
+        self.robot = RobotGeometry()
+        # The body test's radius: the inscribed radius less half a cell, the slack of the 5 cm grid (A* keeps the
+        # centre 0.31 m from map cell centres, which can be 0.285 m from the edge of the truth's wall cell).
+        self._body_radius_m = self.robot.inscribed_radius_m - 0.5 * self.config.mapping.resolution_m
+        self.table = action_table(self.config.layout)
+        self.policy = self.config.policy_config()
+        self.builder = ObservationBuilder(ObservationSpec(window_m=self.config.window_m))
+        self.planner = AStarPlanner()
+        self.adapter = GoalAdapter(self.config.explore.adapter)
+        size = self.builder.spec.size
+        self.observation_space = gym.spaces.Dict({
+            "frame": gym.spaces.Box(0, 255, (1, size, size), np.uint8),
+            "mask": gym.spaces.Box(0, 1, (N_ACTIONS,), np.int8)})
+        self.action_space = gym.spaces.Discrete(N_ACTIONS)
+        self._cache: OrderedDict[Path, tuple[MapFile, tuple[np.ndarray, np.ndarray], np.ndarray]] = OrderedDict()
+        self._ep: _Episode | None = None
+        self._base_seed = int(seed)
+        self._step_turn = 0.0
+        self.reset(seed=seed)
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        rng = self.np_random
+        path = Path(options["map"]) if "map" in options else self.maps[int(rng.integers(len(self.maps)))]
+        truth, observable_rc, clear = self._load(path)
+        start = self._start(truth, clear, rng, options.get("start"))
+        world = World(truth, start=start, robot=self.robot)
+        sensor_rng = np.random.default_rng(int(rng.integers(2 ** 63)))
+        scanner = SimScan2d.from_world(world, self.config.sensor, sensor_rng)
+        stage = MapStage(self.config.mapping, self.robot)
+        stage.make_snapshots = False
+        explore_seed = int(rng.integers(2 ** 31))
+        self._ep = _Episode(truth=truth, world=world, scanner=scanner, stage=stage, poses=PoseBuffer(),
+                            odom_of_map=Transform2D(*start).inverse(), observable_rc=observable_rc,
+                            rescuer=FrontierExplorer(self.config.explore, explore_seed),
+                            experts={"seed": explore_seed}, pose_map=start)
+        self._step_turn = 0.0
+        self._scan(final=True)
+        self._refresh()
+        obs = self._obs()
+        return obs, self._info(0.0, False, False, False)
+
+    def step(self, action):
+        ep = self._ep
+        if ep is None or ep.done:
+            raise RuntimeError("step() after the episode ended: call reset()")
+        action = int(action)
+        if not 0 <= action < N_ACTIONS:
+            raise ValueError(f"action {action} outside 0..{N_ACTIONS - 1}")
+        w = self.config.reward
+        ep.steps += 1
+        if not ep.validity.mask.any():             # nothing valid: this step is a rescue, charged to it
+            return self._after_move(0.0, 0.0, 0.0)
+        self._step_turn = 0.0
+        if not ep.validity.mask[action]:
+            return self._finish_step(-w.invalid_penalty, invalid=True)
+        goal = self.adapter.snap(ep.snapshot, *ep.validity.goals_xy_m[action])
+        moved = self._travel(goal) if goal is not None else None
+        if moved is None:                      # the planner refused a goal the mask allowed: treat as invalid
+            return self._finish_step(-w.invalid_penalty, invalid=True)
+        path_m, turn_rad, d_entropy, collided = moved
+        reward = -w.entropy_per_bit * d_entropy - w.path_per_m * path_m - w.turn_per_rad * turn_rad
+        if collided:
+            self._step_turn = turn_rad
+            return self._finish_step(reward - w.collision_penalty, collision=True, path_m=path_m)
+        return self._after_move(reward, path_m, turn_rad)
+
+    # ------------------------------------------------------------------ what the trainer reads
+    @property
+    def snapshot(self) -> MapSnapshot:
+        return self._ep.snapshot
+
+    @property
+    def mask(self) -> np.ndarray:
+        return self._ep.validity.mask.copy()
+
+    @property
+    def coverage(self) -> float:
+        return self._coverage()
+
+    def expert_action(self, name: str) -> int | None:
+        """The valid action nearest to where the expert explorer ``name`` would go now: its goal when within the
+        action window, else the point where its A* path leaves the window. None when nothing is valid or the
+        expert has nothing to say."""
+        ep = self._ep
+        valid = ep.validity.mask
+        if not valid.any():
+            return None
+        expert = ep.experts.get(name)
+        if expert is None:
+            expert = ep.experts[name] = make_explorer(name, self.config.explore, ep.experts["seed"])
+        result = expert.step(ep.snapshot, ep.t_s, ep.path_m)
+        if not isinstance(result, Goal):
+            return None
+        expert.report(result, "preempted")          # decide afresh next time: the policy, not the expert, moved
+        x, y = ep.snapshot.robot_xy_m
+        yaw = ep.snapshot.robot_yaw_rad
+        target = (result.x_m, result.y_m)
+        radius = float(np.hypot(self.table.offsets_m[:, 0], self.table.offsets_m[:, 1]).max())
+        if math.hypot(target[0] - x, target[1] - y) > radius:
+            try:
+                path = self.planner.plan(ep.snapshot, (x, y), target).xy_m
+            except PlanningFailure:
+                path = None
+            if path is not None:
+                dense = _densify(path, 0.1)
+                out = np.nonzero(np.hypot(dense[:, 0] - x, dense[:, 1] - y) > radius)[0]
+                if out.size:
+                    target = tuple(dense[max(out[0] - 1, 0)])
+        return self.table.nearest(x, y, yaw, target, allowed=valid)
+
+    # ------------------------------------------------------------------ internals
+    def _load(self, path: Path):
+        hit = self._cache.get(path)
+        if hit is not None:
+            self._cache.move_to_end(path)
+            return hit
+        truth = load_map(path)
+        if truth.start is None:
+            truth = MapFile(truth.tri, truth.resolution_m, truth.origin, _open_start(truth, 0.35),
+                            truth.yaml_path, truth.image_path)
+        clearance = self.robot.inscribed_radius_m + self.config.mapping.inflation_margin_m
+        visible = observable_mask(truth, clearance, self.config.sensor.range.max_range_m)
+        rows, cols = np.nonzero(visible)
+        clear = _clear_cells(truth, self.config.start_clearance_m)
+        entry = (truth, (rows, cols), clear)
+        self._cache[path] = entry
+        while len(self._cache) > self.config.map_cache:
+            self._cache.popitem(last=False)
+        return entry
+
+    def _start(self, truth: MapFile, clear: np.ndarray, rng, option) -> tuple[float, float, float]:
+        if option is not None:
+            return tuple(float(v) for v in option)
+        if not self.config.random_start or clear.shape[0] == 0:
+            return truth.start
+        row, col = clear[int(rng.integers(clear.shape[0]))]
+        x, y = truth.xy_of(int(row), int(col))
+        return (x, y, float(rng.uniform(-math.pi, math.pi)))
+
+    def _after_move(self, reward: float, path_m: float, turn_rad: float):
+        ep, w = self._ep, self.config.reward
+        rescue_path = 0.0
+        self._step_turn = turn_rad
+        for _ in range(self.config.max_rescues_per_step):
+            if self._target_reached() or ep.validity.mask.any():
+                break
+            result = ep.rescuer.decide(ep.snapshot, ep.t_s)
+            if isinstance(result, Done) or result is None:
+                return self._finish_step(reward, path_m=path_m + rescue_path, no_frontier=True)
+            moved = self._travel((result.x_m, result.y_m))
+            ep.rescues += 1
+            if moved is None:
+                ep.rescuer.report(result, "failed")
+                continue
+            r_path, r_turn, _, collided = moved
+            ep.rescuer.report(result, "reached")
+            rescue_path += r_path
+            self._step_turn += r_turn
+            reward -= w.path_per_m * r_path + w.turn_per_rad * r_turn
+            if collided:
+                return self._finish_step(reward - w.collision_penalty, collision=True, path_m=path_m + rescue_path)
+        if self._target_reached():
+            return self._finish_step(reward + w.completion_bonus, path_m=path_m + rescue_path, complete=True)
+        if not ep.validity.mask.any():
+            return self._finish_step(reward, path_m=path_m + rescue_path, no_frontier=True)
+        return self._finish_step(reward, path_m=path_m + rescue_path, rescued=rescue_path > 0)
+
+    def _finish_step(self, reward: float, *, invalid=False, collision=False, complete=False, no_frontier=False,
+                     rescued=False, path_m: float = 0.0):
+        ep = self._ep
+        terminated = collision or complete or no_frontier
+        truncated = not terminated and (ep.path_m >= self.config.max_path_m or ep.steps >= self.config.max_steps)
+        ep.done = terminated or truncated
+        info = self._info(path_m, invalid, collision, rescued)
+        info["termination"] = ("collision" if collision else "coverage" if complete else
+                               "no_frontier" if no_frontier else "truncated" if truncated else None)
+        return self._obs(), float(reward), bool(terminated), bool(truncated), info
+
+    def _info(self, path_m: float, invalid: bool, collision: bool, rescued: bool) -> dict:
+        ep = self._ep
+        return {"coverage": self._coverage(), "path_m": float(path_m), "turn_rad": float(self._step_turn),
+                "total_path_m": float(ep.path_m),
+                "rescue": bool(rescued), "rescues": ep.rescues, "collision": bool(collision),
+                "invalid": bool(invalid), "map": ep.truth.yaml_path.stem if ep.truth.yaml_path else "",
+                "dist_to_95": ep.dist_to_target_m, "steps": ep.steps, "turn_contacts": ep.turn_contacts,
+                "scrapes": ep.scrapes}
+
+    def _obs(self) -> dict:
+        ep = self._ep
+        frame = self.builder.from_snapshot(ep.snapshot)[None]
+        return {"frame": frame, "mask": ep.validity.mask.astype(np.int8)}
+
+    def _refresh(self) -> None:
+        ep = self._ep
+        ep.validity = action_validity(ep.snapshot, self.table, self.policy)
+        cov = ep.coverage = self._measure_coverage()
+        if ep.dist_to_target_m is None and cov >= self.config.target_coverage:
+            ep.dist_to_target_m = ep.path_m
+
+    def _target_reached(self) -> bool:
+        return self._ep.coverage >= self.config.target_coverage
+
+    def _coverage(self) -> float:
+        return self._ep.coverage
+
+    def _measure_coverage(self) -> float:
+        ep = self._ep
+        geo = ep.stage.grid.geometry
+        if ep.cov_index is None or ep.cov_index[0] != geo:
+            rows, cols = ep.observable_rc
+            t = ep.truth
+            xs = t.origin[0] + (cols + 0.5) * t.resolution_m
+            ys = t.origin[1] + (t.height - rows - 0.5) * t.resolution_m
+            odom = ep.odom_of_map.apply(np.stack([xs, ys], axis=1))
+            iy, ix = geo.cells_of(odom)
+            inside = (iy >= 0) & (ix >= 0) & (iy < geo.height) & (ix < geo.width)
+            ep.cov_index = (geo, iy[inside], ix[inside], max(1, rows.size))
+        _, iy, ix, n = ep.cov_index
+        return float(np.count_nonzero(ep.stage.grid.tri[iy, ix] == FREE)) / n
+
+    # ------------------------------------------------------------------ motion and sensing
+    def _travel(self, goal_odom) -> tuple[float, float, float, bool] | None:
+        """Plan and follow; (path m, turning rad, entropy change bits, collided) or None when A* refuses."""
+        ep = self._ep
+        x, y = ep.snapshot.robot_xy_m
+        try:
+            path = self.planner.plan(ep.snapshot, (x, y), tuple(goal_odom)).xy_m
+        except PlanningFailure:
+            return None
+        result = self._follow(path)
+        ep.path_m += result[0]
+        self._refresh()
+        return result
+
+    def _follow(self, path_odom: np.ndarray) -> tuple[float, float, float, bool]:
+        """Drive the path: (path m, turning rad, entropy change bits, collided). After every scan the next
+        ``lookahead_m`` of the path is checked against the updated inflation (as the runtime replans on each map
+        update): a wall just seen ends the move there, with a final scan, instead of driving into it."""
+        ep, cfg = self._ep, self.config
+        dense = _densify(np.asarray(path_odom, np.float64), cfg.collision_step_m)
+        pts = ep.odom_of_map.inverse().apply(dense)
+        x, y, yaw = ep.pose_map
+        travelled = turned = d_entropy = 0.0
+        since_scan = 0.0
+        for k in range(1, len(pts)):
+            dx, dy = pts[k, 0] - x, pts[k, 1] - y
+            length = math.hypot(dx, dy)
+            if length < 1e-9:
+                continue
+            heading = math.atan2(dy, dx)
+            turn = math.remainder(heading - yaw, 2.0 * math.pi)
+            if abs(turn) > 1e-6:
+                if ep.world.collides(x, y, heading) or not (
+                        self._turn_clear(x, y, yaw, turn)
+                        or self._turn_clear(x, y, yaw, turn - math.copysign(2.0 * math.pi, turn))):
+                    ep.turn_contacts += 1      # DWA would arc here instead of spinning: counted, not a collision
+                turned += abs(turn)
+                yaw = heading
+            if ep.world.collides(pts[k, 0], pts[k, 1], yaw):
+                if _body_hits(ep.world, pts[k, 0], pts[k, 1], self._body_radius_m):
+                    ep.pose_map = (x, y, yaw)
+                    d_entropy += self._scan(final=True)
+                    return travelled, turned, d_entropy, True
+                ep.scrapes += 1        # a corner, at a heading DWA would not hold here: counted, not a collision
+            x, y = float(pts[k, 0]), float(pts[k, 1])
+            travelled += length
+            since_scan += length
+            if since_scan >= cfg.scan_spacing_m - 1e-9 and k < len(pts) - 1:
+                ep.pose_map = (x, y, yaw)
+                d_entropy += self._scan(final=False)
+                since_scan = 0.0
+                if self._blocked_ahead(dense[k + 1:k + 1 + int(cfg.lookahead_m / cfg.collision_step_m)]):
+                    break
+        ep.pose_map = (x, y, yaw)
+        d_entropy += self._scan(final=True)
+        return travelled, turned, d_entropy, False
+
+    def _blocked_ahead(self, ahead_odom: np.ndarray) -> bool:
+        """Whether any of these odom points is now inside the (live) inflation."""
+        if ahead_odom.shape[0] == 0:
+            return False
+        stage = self._ep.stage
+        geo = stage.grid.geometry
+        iy, ix = geo.cells_of(ahead_odom)
+        inside = (iy >= 0) & (ix >= 0) & (iy < geo.height) & (ix < geo.width)
+        return bool(np.any(stage.layers.lethal[iy[inside], ix[inside]]))
+
+    def _turn_clear(self, x: float, y: float, yaw: float, turn: float) -> bool:
+        """Whether spinning in place by ``turn`` (sampled every 15 deg) keeps the footprint off the walls."""
+        world = self._ep.world
+        n = int(abs(turn) / math.radians(15.0))
+        return not any(world.collides(x, y, yaw + math.copysign(math.radians(15.0) * j, turn))
+                       for j in range(1, n + 1))
+
+    def _scan(self, final: bool) -> float:
+        """One revolution from the current true pose (the robot holds still while it turns); returns dH bits."""
+        ep = self._ep
+        sc = ep.scanner
+        t_start = sc.t0_s + sc.next_revolution * sc.period_s
+        t_end = t_start + sc.period_s
+        odom = ep.odom_of_map.compose(Transform2D(*ep.pose_map))
+        for t in (t_start + 1e-6, t_end):
+            ep.poses.add(Pose2D(t, odom.x_m, odom.y_m, odom.yaw_rad))
+        scan = sc.scan(ep.pose_map)
+        ep.stage.make_snapshots = final
+        update = ep.stage.step(scan, ep.poses, t_end)
+        ep.t_s = t_end
+        if final:
+            ep.snapshot = update.snapshot
+        return update.stats.delta_entropy_bits if update.stats is not None else 0.0
+
+
+def _body_hits(world: World, x_m: float, y_m: float, radius_m: float) -> bool:
+    """Whether a wall cell (as a square) comes within ``radius_m`` of the point: the robot's inscribed disc, the
+    body whatever its heading."""
+    g, res = world.grid, world.grid.resolution_m
+    r = int(math.ceil(radius_m / res)) + 1
+    iy0 = int(math.floor((y_m - g.origin_y_m) / res))
+    ix0 = int(math.floor((x_m - g.origin_x_m) / res))
+    h, w = world.blocked.shape
+    if iy0 - r < 0 or ix0 - r < 0 or iy0 + r >= h or ix0 + r >= w:
+        return True
+    iy, ix = np.nonzero(world.blocked[iy0 - r:iy0 + r + 1, ix0 - r:ix0 + r + 1])
+    if iy.size == 0:
+        return False
+    lo_x = g.origin_x_m + (ix + ix0 - r) * res
+    lo_y = g.origin_y_m + (iy + iy0 - r) * res
+    dx = np.maximum(np.maximum(lo_x - x_m, 0.0), x_m - (lo_x + res))
+    dy = np.maximum(np.maximum(lo_y - y_m, 0.0), y_m - (lo_y + res))
+    return bool(np.any(dx * dx + dy * dy < radius_m * radius_m))
+
+
+def _densify(path: np.ndarray, step_m: float) -> np.ndarray:
+    out = [path[0]]
+    for a, b in zip(path[:-1], path[1:]):
+        n = max(1, int(math.ceil(math.hypot(*(b - a)) / step_m)))
+        out.extend(a + (b - a) * (k / n) for k in range(1, n + 1))
+    return np.asarray(out)
+
+
+def _clear_cells(truth: MapFile, clearance_m: float) -> np.ndarray:
+    """(N, 2) (row, col) truth cells at least ``clearance_m`` from any wall, connected to the map's start."""
+    import cv2
+    reach = reachable_centres(truth, clearance_m) if truth.start is not None else None
+    free = (truth.tri == FREE).astype(np.uint8)
+    dist = cv2.distanceTransform(free, cv2.DIST_L2, 5) * truth.resolution_m
+    ok = dist >= clearance_m
+    if reach is not None and (ok & reach).any():
+        ok &= reach
+    return np.argwhere(ok)
+
+
+def _open_start(truth: MapFile, clearance_m: float) -> tuple[float, float, float]:
+    """The most open free cell, for a map without a start pose."""
+    import cv2
+    free = (truth.tri == FREE).astype(np.uint8)
+    dist = cv2.distanceTransform(free, cv2.DIST_L2, 5)
+    row, col = np.unravel_index(int(np.argmax(dist)), dist.shape)
+    x, y = truth.xy_of(int(row), int(col))
+    return (x, y, 0.0)
+
+
+def map_digest(path: Path) -> str:
+    return hashlib.sha1(Path(path).name.encode()).hexdigest()

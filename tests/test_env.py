@@ -1,0 +1,143 @@
+"""The training env: Gymnasium's checker, determinism, the reward's parts, invalid actions, rescue charging."""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+gym = pytest.importorskip("gymnasium", reason="the [train] extra is not installed")
+from gymnasium.utils.env_checker import check_env  # noqa: E402
+
+from export.env import EnvConfig, ExploreEnv, RewardConfig  # noqa: E402
+from export.env_maps import map_splits, split_names  # noqa: E402
+
+MAP = Path(__file__).resolve().parents[1] / "drivers" / "sim" / "maps" / "dm_train_img_1605_c10.yaml"
+
+
+@pytest.fixture(scope="module")
+def env():
+    return ExploreEnv([MAP], seed=3)
+
+
+def _valid(obs, rng):
+    valid = np.nonzero(obs["mask"])[0]
+    return int(rng.choice(valid)) if valid.size else 0
+
+
+def test_gymnasium_env_checker_passes():
+    check_env(ExploreEnv([MAP], seed=0), skip_render_check=True)
+
+
+def test_seeded_episode_is_deterministic():
+    runs = []
+    for _ in range(2):
+        e = ExploreEnv([MAP], seed=11)
+        obs, _ = e.reset(seed=5)
+        rng = np.random.default_rng(1)
+        trace = [obs["frame"].tobytes()]
+        for _ in range(6):
+            obs, r, term, trunc, info = e.step(_valid(obs, rng))
+            trace += [obs["frame"].tobytes(), round(r, 12), info["total_path_m"]]
+            if term or trunc:
+                break
+        runs.append(trace)
+    assert runs[0] == runs[1]
+    other = ExploreEnv([MAP], seed=11)
+    obs, _ = other.reset(seed=6)
+    assert obs["frame"].tobytes() != runs[0][0]      # another seed, another start
+
+
+def test_observation_and_mask_follow_the_runtime(env):
+    from runtime.policy.observation import ObservationBuilder
+    from runtime.policy.validity import action_validity
+    obs, _ = env.reset(seed=2)
+    assert obs["frame"].shape == (1, 84, 84) and obs["frame"].dtype == np.uint8
+    expected = ObservationBuilder(env.builder.spec).from_snapshot(env.snapshot)
+    assert np.array_equal(obs["frame"][0], expected)
+    mask = action_validity(env.snapshot, env.table, env.policy).mask
+    assert np.array_equal(obs["mask"].astype(bool), mask) and mask.any()
+
+
+def test_valid_step_moves_scans_and_pays_for_its_path(env):
+    obs, info0 = env.reset(seed=4)
+    w = env.config.reward
+    action = int(np.nonzero(obs["mask"])[0][0])
+    known_before = env._ep.stage.grid.known_cells
+    obs, r, term, trunc, info = env.step(action)
+    assert info["path_m"] > 0.3 and not info["invalid"]
+    assert env._ep.stage.grid.known_cells >= known_before
+    assert info["coverage"] >= info0["coverage"]
+    # reward = entropy gain - path - turn: with the entropy weight zeroed it is exactly the motion's cost
+    cheap = ExploreEnv([MAP], EnvConfig(reward=RewardConfig(entropy_per_bit=0.0)), seed=3)
+    obs, _ = cheap.reset(seed=4)
+    _, r0, _, _, info = cheap.step(action)
+    assert r0 == pytest.approx(-w.path_per_m * info["path_m"] - w.turn_per_rad * info["turn_rad"])
+    assert r > r0                                    # what it saw was worth something
+
+
+def test_invalid_action_costs_and_does_not_move(env):
+    obs, _ = env.reset(seed=7)
+    invalid = np.nonzero(obs["mask"] == 0)[0]
+    assert invalid.size
+    pose = env._ep.pose_map
+    obs2, r, term, trunc, info = env.step(int(invalid[0]))
+    assert info["invalid"] and r == -env.config.reward.invalid_penalty
+    assert env._ep.pose_map == pose and info["path_m"] == 0.0
+    assert np.array_equal(obs2["frame"], obs["frame"])
+
+
+def test_no_valid_action_runs_rescue_and_charges_its_path():
+    policy = dataclasses.replace(EnvConfig().policy, min_info_gain_m2=1e9)    # nothing is ever worth it
+    e = ExploreEnv([MAP], EnvConfig(policy=policy), seed=3)
+    obs, _ = e.reset(seed=1)
+    assert not obs["mask"].any()
+    w = e.config.reward
+    obs, r, term, trunc, info = e.step(0)
+    assert info["rescues"] >= 1 and info["path_m"] > 0
+    # the rescue's entropy gain is not rewarded: only its path and turning are charged
+    assert r == pytest.approx(-w.path_per_m * info["path_m"] - w.turn_per_rad * info["turn_rad"]
+                              + (w.completion_bonus if info["termination"] == "coverage" else 0.0))
+
+
+def test_episode_ends_at_the_coverage_target():
+    e = ExploreEnv([MAP], EnvConfig(target_coverage=0.8), seed=3)
+    obs, _ = e.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        obs, r, term, trunc, info = e.step(_valid(obs, rng))
+        if term or trunc:
+            break
+    assert term and info["termination"] == "coverage" and info["coverage"] >= 0.8
+    assert info["dist_to_95"] is not None and info["dist_to_95"] == pytest.approx(info["total_path_m"])
+    with pytest.raises(RuntimeError):
+        e.step(0)
+
+
+def test_truncation_at_the_step_budget():
+    e = ExploreEnv([MAP], EnvConfig(max_steps=2), seed=3)
+    obs, _ = e.reset(seed=0)
+    rng = np.random.default_rng(0)
+    obs, *_ = e.step(_valid(obs, rng))
+    _, _, term, trunc, info = e.step(_valid(obs, rng))
+    assert trunc and not term and info["termination"] == "truncated"
+
+
+def test_expert_action_points_the_way_the_expert_goes(env):
+    obs, _ = env.reset(seed=9)
+    for name in ("nearest", "frontier"):
+        a = env.expert_action(name)
+        assert a is not None and obs["mask"][a] == 1
+
+
+def test_splits_keep_holdout_and_validation_out_of_training():
+    holdout, validation = split_names("holdout"), split_names("validation")
+    assert len(holdout) == 60 and len(validation) == 30 and not holdout & validation
+    shared = Path(__file__).resolve().parents[2] / "shared" / "maps"
+    if not (shared / "dev").is_dir():
+        pytest.skip("../shared/maps is not beside this checkout")
+    s = map_splits(shared)
+    train = {p.stem for p in s["train"]}
+    assert not train & holdout and not train & validation
+    assert len(s["validation"]) == 30 and len(s["holdout"]) == 60
