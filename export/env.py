@@ -24,25 +24,23 @@ every closed-loop benchmark runs the real controller in the simulator.
 """
 from __future__ import annotations
 
-import hashlib
 import math
+import time
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
-from drivers.sim.observable import observable_mask, reachable_centres
+from drivers.sim.observable import observable_mask
 from drivers.sim.scan2d import SimScan2d
-from drivers.sim.sim_config import SimSensorConfig
 from drivers.sim.world import World
+from runtime.app import StageTimes
 from runtime.explore.base import make_explorer
-from runtime.explore.config import ExploreConfig
 from runtime.explore.frontier import FrontierExplorer
 from runtime.explore.goal_adapter import GoalAdapter
 from runtime.frames import Transform2D
-from runtime.mapping.config import MappingConfig
 from runtime.mapping.mapio import FREE, MapFile, load_map
 from runtime.mapping.pose_buffer import PoseBuffer
 from runtime.mapping.snapshot import MapSnapshot
@@ -51,47 +49,13 @@ from runtime.messages import Done, Goal, Pose2D
 from runtime.planning.astar import AStarPlanner
 from runtime.planning.failures import PlanningFailure
 from runtime.policy.actions import N_ACTIONS, action_table
-from runtime.policy.config import PolicyConfig
 from runtime.policy.observation import ObservationBuilder, ObservationSpec
 from runtime.policy.validity import Validity, action_validity
 from runtime.robot import RobotGeometry
 
+from .env_config import EnvConfig, RewardConfig  # noqa: F401  (re-exported)
+from .env_geometry import body_hits, clear_cells, densify, open_start
 from .env_maps import map_splits  # noqa: F401  (re-exported: the trainer's entry point for the splits)
-
-
-@dataclass(frozen=True)
-class RewardConfig:
-    entropy_per_bit: float = 5e-5      # 0.02 per m^2 resolved (400 cells of 1 bit each)
-    path_per_m: float = 0.05
-    turn_per_rad: float = 0.01
-    completion_bonus: float = 1.0
-    invalid_penalty: float = 0.5
-    collision_penalty: float = 1.0
-
-
-@dataclass(frozen=True)
-class EnvConfig:
-    layout: str = "rings"                  # action layout (runtime/policy/actions.py)
-    window_m: float = 12.6                 # observation window (runtime/policy/observation.py)
-    scan_spacing_m: float = 0.4            # a scan every this much travel (and one at the goal)
-    collision_step_m: float = 0.1          # footprint checks along the path
-    lookahead_m: float = 1.0               # after each scan the path this far ahead must still be clear
-    target_coverage: float = 0.95          # of the observable free cells: the episode is done
-    max_path_m: float = 400.0              # truncation: travelled distance
-    max_steps: int = 300                   # truncation: steps
-    max_rescues_per_step: int = 4          # rescues chained inside one step before giving the policy a turn
-    random_start: bool = True              # a random clear start pose per episode (False: the map's own start)
-    start_clearance_m: float = 0.5         # random starts this far from walls (the robot can turn there)
-    map_cache: int = 32                    # maps (with their observable masks) kept loaded
-    reward: RewardConfig = field(default_factory=RewardConfig)
-    mapping: MappingConfig = field(default_factory=MappingConfig)
-    sensor: SimSensorConfig = field(default_factory=lambda: SimSensorConfig(sensor="scan2d"))
-    explore: ExploreConfig = field(default_factory=ExploreConfig)
-    policy: PolicyConfig = field(default_factory=PolicyConfig)
-
-    def policy_config(self) -> PolicyConfig:
-        from dataclasses import replace
-        return replace(self.policy, layout=self.layout, window_m=self.window_m)
 
 
 @dataclass
@@ -146,6 +110,7 @@ class ExploreEnv(gym.Env):
         self._ep: _Episode | None = None
         self._base_seed = int(seed)
         self._step_turn = 0.0
+        self.times = StageTimes()               # wall time per part (perf_counter; profiling only)
         self.reset(seed=seed)
 
     # ------------------------------------------------------------------ gym API
@@ -235,7 +200,7 @@ class ExploreEnv(gym.Env):
             except PlanningFailure:
                 path = None
             if path is not None:
-                dense = _densify(path, 0.1)
+                dense = densify(path, 0.1)
                 out = np.nonzero(np.hypot(dense[:, 0] - x, dense[:, 1] - y) > radius)[0]
                 if out.size:
                     target = tuple(dense[max(out[0] - 1, 0)])
@@ -249,12 +214,12 @@ class ExploreEnv(gym.Env):
             return hit
         truth = load_map(path)
         if truth.start is None:
-            truth = MapFile(truth.tri, truth.resolution_m, truth.origin, _open_start(truth, 0.35),
+            truth = MapFile(truth.tri, truth.resolution_m, truth.origin, open_start(truth, 0.35),
                             truth.yaml_path, truth.image_path)
         clearance = self.robot.inscribed_radius_m + self.config.mapping.inflation_margin_m
         visible = observable_mask(truth, clearance, self.config.sensor.range.max_range_m)
         rows, cols = np.nonzero(visible)
-        clear = _clear_cells(truth, self.config.start_clearance_m)
+        clear = clear_cells(truth, self.config.start_clearance_m)
         entry = (truth, (rows, cols), clear)
         self._cache[path] = entry
         while len(self._cache) > self.config.map_cache:
@@ -277,7 +242,9 @@ class ExploreEnv(gym.Env):
         for _ in range(self.config.max_rescues_per_step):
             if self._target_reached() or ep.validity.mask.any():
                 break
+            t0 = time.perf_counter()
             result = ep.rescuer.decide(ep.snapshot, ep.t_s)
+            self.times.add("rescue", time.perf_counter() - t0)
             if isinstance(result, Done) or result is None:
                 return self._finish_step(reward, path_m=path_m + rescue_path, no_frontier=True)
             moved = self._travel((result.x_m, result.y_m))
@@ -320,13 +287,19 @@ class ExploreEnv(gym.Env):
 
     def _obs(self) -> dict:
         ep = self._ep
+        t0 = time.perf_counter()
         frame = self.builder.from_snapshot(ep.snapshot)[None]
+        self.times.add("observation", time.perf_counter() - t0)
         return {"frame": frame, "mask": ep.validity.mask.astype(np.int8)}
 
     def _refresh(self) -> None:
         ep = self._ep
+        t0 = time.perf_counter()
         ep.validity = action_validity(ep.snapshot, self.table, self.policy)
+        t1 = time.perf_counter()
         cov = ep.coverage = self._measure_coverage()
+        self.times.add("validity", t1 - t0)
+        self.times.add("coverage", time.perf_counter() - t1)
         if ep.dist_to_target_m is None and cov >= self.config.target_coverage:
             ep.dist_to_target_m = ep.path_m
 
@@ -356,11 +329,16 @@ class ExploreEnv(gym.Env):
         """Plan and follow; (path m, turning rad, entropy change bits, collided) or None when A* refuses."""
         ep = self._ep
         x, y = ep.snapshot.robot_xy_m
+        t0 = time.perf_counter()
         try:
             path = self.planner.plan(ep.snapshot, (x, y), tuple(goal_odom)).xy_m
         except PlanningFailure:
             return None
+        finally:
+            self.times.add("astar", time.perf_counter() - t0)
+        t0 = time.perf_counter()
         result = self._follow(path)
+        self.times.add("follow (motion, footprint, sensing)", time.perf_counter() - t0)
         ep.path_m += result[0]
         self._refresh()
         return result
@@ -370,7 +348,7 @@ class ExploreEnv(gym.Env):
         ``lookahead_m`` of the path is checked against the updated inflation (as the runtime replans on each map
         update): a wall just seen ends the move there, with a final scan, instead of driving into it."""
         ep, cfg = self._ep, self.config
-        dense = _densify(np.asarray(path_odom, np.float64), cfg.collision_step_m)
+        dense = densify(np.asarray(path_odom, np.float64), cfg.collision_step_m)
         pts = ep.odom_of_map.inverse().apply(dense)
         x, y, yaw = ep.pose_map
         travelled = turned = d_entropy = 0.0
@@ -390,7 +368,7 @@ class ExploreEnv(gym.Env):
                 turned += abs(turn)
                 yaw = heading
             if ep.world.collides(pts[k, 0], pts[k, 1], yaw):
-                if _body_hits(ep.world, pts[k, 0], pts[k, 1], self._body_radius_m):
+                if body_hits(ep.world, pts[k, 0], pts[k, 1], self._body_radius_m):
                     ep.pose_map = (x, y, yaw)
                     d_entropy += self._scan(final=True)
                     return travelled, turned, d_entropy, True
@@ -434,64 +412,14 @@ class ExploreEnv(gym.Env):
         odom = ep.odom_of_map.compose(Transform2D(*ep.pose_map))
         for t in (t_start + 1e-6, t_end):
             ep.poses.add(Pose2D(t, odom.x_m, odom.y_m, odom.yaw_rad))
+        t0 = time.perf_counter()
         scan = sc.scan(ep.pose_map)
+        t1 = time.perf_counter()
         ep.stage.make_snapshots = final
         update = ep.stage.step(scan, ep.poses, t_end)
+        self.times.add("follow: scan2d sensor", t1 - t0)
+        self.times.add("follow: map update", time.perf_counter() - t1)
         ep.t_s = t_end
         if final:
             ep.snapshot = update.snapshot
         return update.stats.delta_entropy_bits if update.stats is not None else 0.0
-
-
-def _body_hits(world: World, x_m: float, y_m: float, radius_m: float) -> bool:
-    """Whether a wall cell (as a square) comes within ``radius_m`` of the point: the robot's inscribed disc, the
-    body whatever its heading."""
-    g, res = world.grid, world.grid.resolution_m
-    r = int(math.ceil(radius_m / res)) + 1
-    iy0 = int(math.floor((y_m - g.origin_y_m) / res))
-    ix0 = int(math.floor((x_m - g.origin_x_m) / res))
-    h, w = world.blocked.shape
-    if iy0 - r < 0 or ix0 - r < 0 or iy0 + r >= h or ix0 + r >= w:
-        return True
-    iy, ix = np.nonzero(world.blocked[iy0 - r:iy0 + r + 1, ix0 - r:ix0 + r + 1])
-    if iy.size == 0:
-        return False
-    lo_x = g.origin_x_m + (ix + ix0 - r) * res
-    lo_y = g.origin_y_m + (iy + iy0 - r) * res
-    dx = np.maximum(np.maximum(lo_x - x_m, 0.0), x_m - (lo_x + res))
-    dy = np.maximum(np.maximum(lo_y - y_m, 0.0), y_m - (lo_y + res))
-    return bool(np.any(dx * dx + dy * dy < radius_m * radius_m))
-
-
-def _densify(path: np.ndarray, step_m: float) -> np.ndarray:
-    out = [path[0]]
-    for a, b in zip(path[:-1], path[1:]):
-        n = max(1, int(math.ceil(math.hypot(*(b - a)) / step_m)))
-        out.extend(a + (b - a) * (k / n) for k in range(1, n + 1))
-    return np.asarray(out)
-
-
-def _clear_cells(truth: MapFile, clearance_m: float) -> np.ndarray:
-    """(N, 2) (row, col) truth cells at least ``clearance_m`` from any wall, connected to the map's start."""
-    import cv2
-    reach = reachable_centres(truth, clearance_m) if truth.start is not None else None
-    free = (truth.tri == FREE).astype(np.uint8)
-    dist = cv2.distanceTransform(free, cv2.DIST_L2, 5) * truth.resolution_m
-    ok = dist >= clearance_m
-    if reach is not None and (ok & reach).any():
-        ok &= reach
-    return np.argwhere(ok)
-
-
-def _open_start(truth: MapFile, clearance_m: float) -> tuple[float, float, float]:
-    """The most open free cell, for a map without a start pose."""
-    import cv2
-    free = (truth.tri == FREE).astype(np.uint8)
-    dist = cv2.distanceTransform(free, cv2.DIST_L2, 5)
-    row, col = np.unravel_index(int(np.argmax(dist)), dist.shape)
-    x, y = truth.xy_of(int(row), int(col))
-    return (x, y, 0.0)
-
-
-def map_digest(path: Path) -> str:
-    return hashlib.sha1(Path(path).name.encode()).hexdigest()
