@@ -1,0 +1,127 @@
+"""``hexplore train`` and ``hexplore export``, plugged in through the ``hexplore.commands`` entry point.
+
+torch is imported inside the handlers only: ``hexplore --help`` (and every runtime command) never pays for it or
+needs it installed.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from runtime.cli import CliError
+
+PROFILE_NAMES = ("paper", "budget")
+LAYOUTS = ("rings", "grid9x9", "polar9")
+
+
+def register(commands) -> None:
+    t = commands.top("train", "train the DQN goal chooser in the exploration env (export/env.py)", _train)
+    t.add_argument("--profile", default="budget", help="paper | budget (default budget)")
+    t.add_argument("--out", type=Path, metavar="DIR", help="run folder: checkpoints, logs, curves")
+    t.add_argument("--resume", action="store_true", help="continue the run in --out from latest.pt")
+    t.add_argument("--steps", type=int, metavar="N", help="total env steps (default: the profile's)")
+    t.add_argument("--layout", default="rings", choices=LAYOUTS, help="action layout (default rings)")
+    t.add_argument("--net", choices=("small", "nature"), help="network size (default: the profile's)")
+    t.add_argument("--no-gru", action="store_true", help="the ablation: no recurrent layer")
+    t.add_argument("--dueling", choices=("on", "off"), help="override the profile's dueling head")
+    t.add_argument("--n-step", type=int, metavar="N", help="override the profile's n-step returns")
+    t.add_argument("--prioritized", action="store_true", help="prioritized replay (proportional)")
+    t.add_argument("--no-demos", action="store_true", help="no DQfD demonstrations")
+    t.add_argument("--maps", type=Path, metavar="DIR", help="maps folder (default ../shared/maps)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--eval-every", type=int, metavar="N", help="env steps between validation runs (0: never)")
+    t.add_argument("--eval-maps", type=int, default=30, metavar="N", help="validation maps per evaluation")
+    t.add_argument("--device", default="auto", help="auto (cuda when present) | cpu | cuda")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.add_argument("--bench", action="store_true", help="print parameter counts and forward / update times, exit")
+
+    e = commands.top("export", "export a training checkpoint to the ONNX model the runtime loads", _export)
+    e.add_argument("checkpoint", type=Path, nargs="?", metavar="CHECKPOINT", help="latest.pt / best.pt")
+    e.add_argument("--out", type=Path, metavar="FILE.onnx", help="e.g. runtime/models/NAME.onnx")
+    e.add_argument("--untrained", action="store_true", help="random weights (the shipped placeholder model)")
+    e.add_argument("--layout", default="rings", choices=LAYOUTS, help="--untrained: action layout")
+    e.add_argument("--seed", type=int, default=0, help="--untrained: weight seed")
+
+
+def _train(args: argparse.Namespace) -> int:
+    import dataclasses
+    if args.profile not in PROFILE_NAMES:           # before torch: a typo answers at once
+        raise CliError(f"unknown profile {args.profile!r} (known: {', '.join(PROFILE_NAMES)})")
+    if args.maps is not None and not args.maps.is_dir():
+        raise CliError(f"{args.maps}: no such maps folder")
+
+    import torch
+    torch.set_num_threads(1)
+    from .dqn import profile
+    from .network import NetConfig, benchmark
+    try:
+        cfg = profile(args.profile)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    if args.bench:
+        for arch in ("small", "nature"):
+            for gru in (True, False):
+                r = benchmark(NetConfig(arch, gru=gru, dueling=cfg.dueling))
+                print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()}))
+        return 0
+    if args.out is None:
+        raise CliError("train: --out DIR is required")
+    over: dict = {}
+    if args.steps is not None:
+        if args.steps < 1:
+            raise CliError("--steps must be >= 1")
+        over["total_steps"] = args.steps
+    if args.eval_every is not None:
+        if args.eval_every < 0:
+            raise CliError("--eval-every must be >= 0")
+        over["eval_every"] = args.eval_every
+    if args.dueling is not None:
+        over["dueling"] = args.dueling == "on"
+    if args.n_step is not None:
+        over["n_step"] = args.n_step
+    if args.prioritized:
+        over["prioritized"] = True
+    if args.no_demos:
+        over["demos"] = False
+    try:
+        cfg = dataclasses.replace(cfg, **over)
+        net = NetConfig(args.net or cfg.net, gru=not args.no_gru, dropout=cfg.dropout, dueling=cfg.dueling)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    if args.device not in ("auto", "cpu", "cuda") or (args.device == "cuda" and not torch.cuda.is_available()):
+        raise CliError(f"--device {args.device}: not available here (auto | cpu | cuda)")
+    from .trainer import Trainer, TrainError, TrainOptions
+    opts = TrainOptions(out_dir=args.out, dqn=cfg, net=net, layout=args.layout, maps_dir=args.maps,
+                        seed=args.seed, resume=args.resume, eval_maps=args.eval_maps, device=args.device,
+                        progress=not args.no_progress)
+    try:
+        trainer = Trainer(opts)
+        print(f"hexplore train: profile {cfg.profile}, net {net.arch}{'' if net.gru else ' (no GRU)'}, "
+              f"{len(trainer.train_maps)} train / {len(trainer.val_maps)} validation maps, device "
+              f"{trainer.device}, options {json.dumps(cfg.options())}, from step {trainer.counters['env_steps']}")
+        summary = trainer.run()
+    except TrainError as exc:
+        raise CliError(str(exc)) from None
+    print(json.dumps({"out": str(args.out), **summary}, default=str))
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    import torch
+    torch.set_num_threads(1)
+    from .onnx_export import ExportError, export_checkpoint, export_untrained
+    from .trainer import TrainError
+    if args.out is None:
+        raise CliError("export: --out FILE.onnx is required")
+    try:
+        if args.untrained:
+            result = export_untrained(args.out, layout=args.layout, seed=args.seed)
+        elif args.checkpoint is None:
+            raise CliError("export: give a CHECKPOINT (or --untrained)")
+        else:
+            result = export_checkpoint(args.checkpoint, args.out)
+    except (TrainError, ExportError) as exc:
+        raise CliError(str(exc)) from None
+    print(result.line())
+    return 0
