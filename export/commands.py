@@ -28,6 +28,8 @@ def register(commands) -> None:
     t.add_argument("--n-step", type=int, metavar="N", help="override the profile's n-step returns")
     t.add_argument("--prioritized", action="store_true", help="prioritized replay (proportional)")
     t.add_argument("--no-demos", action="store_true", help="no DQfD demonstrations")
+    t.add_argument("--demo-steps", type=int, metavar="N", help="override the profile's demonstration env steps")
+    t.add_argument("--pretrain-updates", type=int, metavar="N", help="override the profile's demo pre-training")
     t.add_argument("--maps", type=Path, metavar="DIR", help="maps folder (default ../shared/maps)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--eval-every", type=int, metavar="N", help="env steps between validation runs (0: never)")
@@ -84,6 +86,12 @@ def _train(args: argparse.Namespace) -> int:
         over["prioritized"] = True
     if args.no_demos:
         over["demos"] = False
+    for name in ("demo_steps", "pretrain_updates"):
+        value = getattr(args, name)
+        if value is not None:
+            if value < 0:
+                raise CliError(f"--{name.replace('_', '-')} must be >= 0")
+            over[name] = value
     try:
         cfg = dataclasses.replace(cfg, **over)
         net = NetConfig(args.net or cfg.net, gru=not args.no_gru, dropout=cfg.dropout, dueling=cfg.dueling)
