@@ -62,10 +62,19 @@ def _train(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CliError(str(exc)) from None
     if args.bench:
-        for arch in ("small", "nature"):
-            for gru in (True, False):
-                r = benchmark(NetConfig(arch, gru=gru, dueling=cfg.dueling))
-                print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()}))
+        import tempfile
+
+        from .onnx_export import export_untrained, onnx_latency_ms
+        print(f"one torch thread, device cpu, profile {cfg.profile} (dueling {cfg.dueling}); median / min ms")
+        with tempfile.TemporaryDirectory() as tmp:
+            for arch in ("small", "nature"):
+                for gru in (True, False):
+                    net_cfg = NetConfig(arch, gru=gru, dueling=cfg.dueling)
+                    r = benchmark(net_cfg, batch=cfg.batch)
+                    path = Path(tmp) / f"{arch}_{gru}.onnx"
+                    export_untrained(path, config=net_cfg)
+                    r.update(onnx_latency_ms(path), onnx_mb=path.stat().st_size / 1e6)
+                    print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()}))
         return 0
     if args.out is None:
         raise CliError("train: --out DIR is required")

@@ -148,3 +148,23 @@ def export_checkpoint(checkpoint: Path, out: Path, which: str = "online") -> Exp
                 "maps": meta.get("maps", {}), "env": meta.get("env", {}), "checkpoint": Path(checkpoint).name}
     spec = ObservationSpec(**meta["observation"])
     return export_onnx(net, out, spec=spec, layout=meta["layout"], training=training, frames=ck.get("probe_frames"))
+
+
+def onnx_latency_ms(path: Path, runs: int = 300) -> dict:
+    """Batch-1 onnxruntime latency (one intra-op thread, the runtime's setting), state fed back: p50 and min ms."""
+    import time
+
+    import onnxruntime as ort
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = opts.inter_op_num_threads = 1
+    sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+    hidden = sess.get_inputs()[1].shape[1]
+    frames = probe_frames(8)
+    h = np.zeros((1, hidden), np.float32)
+    times = []
+    for i in range(runs + 30):
+        t = time.perf_counter()
+        _, h = sess.run(list(OUTPUTS), {"frame": frames[i % 8].reshape(1, 1, FRAME, FRAME), "h_in": h})
+        times.append(time.perf_counter() - t)
+    times = sorted(times[30:])
+    return {"onnx_b1_ms": 1e3 * times[len(times) // 2], "onnx_b1_min_ms": 1e3 * times[0]}
