@@ -125,12 +125,8 @@ class Trainer:
                 "env": {k: v for k, v in vars(self.env_config).items() if isinstance(v, (int, float, str, bool))}}
 
     def save(self, name: str = "latest.pt") -> Path:
-        target = self.agent.target.state_dict()
-        big = sum(p.numel() for p in self.agent.online.parameters()) * 4 * 4 > CHECKPOINT_LIMIT_BYTES * 0.9
         ck = {"format": "hexplore-dqn-1", "meta": self.meta(), "net_config": asdict_net(self.opts.net),
-              "online": self.agent.online.state_dict(),
-              "target": {k: (v.half() if big and v.is_floating_point() else v) for k, v in target.items()},
-              "optimizer": self.agent.optimizer.state_dict(), "counters": dict(self.counters),
+              **pack_agent(self.agent), "counters": dict(self.counters),
               "agent_updates": self.agent.updates, "best": self.best, "validation": self.validation,
               "rng": {"numpy": self.rng.bit_generator.state, "python": self.py_rng.getstate(),
                       "torch": torch.get_rng_state()},
@@ -146,10 +142,7 @@ class Trainer:
                 or ck["meta"]["layout"] != self.opts.layout:
             raise TrainError(f"{self.out / 'latest.pt'}: made with another profile, network or layout "
                              f"({ck['meta']['profile']}, {ck['net_config']['arch']}, {ck['meta']['layout']})")
-        self.agent.online.load_state_dict(ck["online"])
-        self.agent.target.load_state_dict({k: v.float() if v.is_floating_point() else v
-                                           for k, v in ck["target"].items()})
-        self.agent.optimizer.load_state_dict(ck["optimizer"])
+        unpack_agent(self.agent, ck)
         self.agent.updates = int(ck["agent_updates"])
         self.counters.update(ck["counters"])
         self.best, self.validation = ck.get("best"), ck.get("validation")
@@ -285,7 +278,7 @@ class Trainer:
                 ep["reward"] += reward
                 ep["steps"] += 1
                 ep["invalid"] += int(info["invalid"])
-                if c["env_steps"] % 997 == 0:
+                if c["env_steps"] % 997 == 1:
                     self.probe.append(obs["frame"][0].copy())
                 obs, h = nobs, h_out
                 if len(self.replay) >= cfg.learn_start and c["env_steps"] % cfg.train_every == 0:
@@ -323,6 +316,40 @@ class Trainer:
             self.save()
             bar.close()
         return {**self._now(), "validation": self.validation, "best": self.best}
+
+
+def pack_agent(agent: Agent) -> dict:
+    """Weights and optimizer for a checkpoint within CHECKPOINT_LIMIT_BYTES. The online weights and Adam's second
+    moments are always exact float32. When four float32 copies of the net would not fit (the Nature net: 2.29 M
+    parameters, 36.6 MB), the target is stored as a float16 *difference* from the online net (soft updates keep
+    it small, so the round trip is ~1e-3 of that difference) and Adam's first moments as float16."""
+    n = sum(p.numel() for p in agent.online.parameters())
+    compact = n * 4 * 4 > CHECKPOINT_LIMIT_BYTES * 0.9
+    online = {k: v.detach().cpu().clone() for k, v in agent.online.state_dict().items()}
+    opt = agent.optimizer.state_dict()
+    if not compact:
+        return {"online": online, "target": agent.target.state_dict(), "optimizer": opt, "compact": False}
+    target = {k: ((v.detach().cpu() - online[k]).half() if v.is_floating_point() else v)
+              for k, v in agent.target.state_dict().items()}
+    opt = {"param_groups": opt["param_groups"],
+           "state": {i: {k: (v.half() if k == "exp_avg" else v) for k, v in st.items()}
+                     for i, st in opt["state"].items()}}
+    return {"online": online, "target": target, "optimizer": opt, "compact": True}
+
+
+def unpack_agent(agent: Agent, ck: dict) -> None:
+    agent.online.load_state_dict(ck["online"])
+    if ck.get("compact"):
+        agent.target.load_state_dict({k: (ck["online"][k] + v.float() if v.is_floating_point() else v)
+                                      for k, v in ck["target"].items()})
+        opt = ck["optimizer"]
+        opt = {"param_groups": opt["param_groups"],
+               "state": {i: {k: (v.float() if k == "exp_avg" else v) for k, v in st.items()}
+                         for i, st in opt["state"].items()}}
+    else:
+        agent.target.load_state_dict(ck["target"])
+        opt = ck["optimizer"]
+    agent.optimizer.load_state_dict(opt)
 
 
 def asdict_net(net: NetConfig) -> dict:

@@ -131,3 +131,30 @@ def test_profiles():
     with pytest.raises(ValueError, match="unknown profile"):
         profile("nope")
     assert budget.epsilon(0) == budget.eps_start and budget.epsilon(10 ** 9) == budget.eps_end
+
+
+def test_nature_checkpoint_fits_30_mb_and_round_trips(tmp_path):
+    from export.trainer import pack_agent, unpack_agent
+    torch.manual_seed(0)
+    cfg = DQNConfig(n_step=1, tau=0.5)
+    agent = Agent(cfg, NetConfig("nature"))
+    rep = Replay(128, 256, n_step=1)
+    _episode(rep, list(np.linspace(-1, 1, 30)), terminated=True)
+    for _ in range(2):
+        agent.update(rep.sample(8, np.random.default_rng(0)))
+    packed = pack_agent(agent)
+    assert packed["compact"] is True
+    torch.save(packed, tmp_path / "ck.pt")
+    assert (tmp_path / "ck.pt").stat().st_size < 30_000_000
+    other = Agent(cfg, NetConfig("nature"))
+    unpack_agent(other, torch.load(tmp_path / "ck.pt", weights_only=False))
+    for (k, a), b in zip(agent.online.state_dict().items(), other.online.state_dict().values()):
+        assert torch.equal(a, b), k
+    for (k, a), b in zip(agent.target.state_dict().items(), other.target.state_dict().values()):
+        diff = (agent.online.state_dict()[k] - a).abs().max()
+        assert (a - b).abs().max() <= 1e-3 * diff + 1e-7, k
+    sa, sb = agent.optimizer.state_dict()["state"], other.optimizer.state_dict()["state"]
+    assert all(torch.equal(sa[i]["exp_avg_sq"], sb[i]["exp_avg_sq"]) for i in sa)
+    assert all(torch.allclose(sa[i]["exp_avg"], sb[i]["exp_avg"], rtol=1e-3, atol=1e-7) for i in sa)
+    small = pack_agent(Agent(cfg, NetConfig("small")))
+    assert small["compact"] is False
