@@ -110,6 +110,8 @@ class ExploreEnv(gym.Env):
         self._ep: _Episode | None = None
         self._base_seed = int(seed)
         self._step_turn = 0.0
+        self._current_map: Path | None = None
+        self._episodes_on_map = 0
         self.times = StageTimes()               # wall time per part (perf_counter; profiling only)
         self.reset(seed=seed)
 
@@ -118,7 +120,14 @@ class ExploreEnv(gym.Env):
         super().reset(seed=seed)
         options = options or {}
         rng = self.np_random
-        path = Path(options["map"]) if "map" in options else self.maps[int(rng.integers(len(self.maps)))]
+        if "map" in options:
+            path = Path(options["map"])
+        elif self._current_map is None or self._episodes_on_map >= self.config.episodes_per_map:
+            path = self.maps[int(rng.integers(len(self.maps)))]
+        else:
+            path = self._current_map
+        self._episodes_on_map = self._episodes_on_map + 1 if path == self._current_map else 1
+        self._current_map = path
         truth, observable_rc, clear = self._load(path)
         start = self._start(truth, clear, rng, options.get("start"))
         world = World(truth, start=start, robot=self.robot)
@@ -217,7 +226,8 @@ class ExploreEnv(gym.Env):
             truth = MapFile(truth.tri, truth.resolution_m, truth.origin, open_start(truth, 0.35),
                             truth.yaml_path, truth.image_path)
         clearance = self.robot.inscribed_radius_m + self.config.mapping.inflation_margin_m
-        visible = observable_mask(truth, clearance, self.config.sensor.range.max_range_m)
+        visible = observable_mask(truth, clearance, self.config.sensor.range.max_range_m,
+                                  sample_m=self.config.observable_sample_m, n_rays=self.config.observable_rays)
         rows, cols = np.nonzero(visible)
         clear = clear_cells(truth, self.config.start_clearance_m)
         entry = (truth, (rows, cols), clear)

@@ -33,6 +33,10 @@ class EnvConfig:
     random_start: bool = True              # a random clear start pose per episode (False: the map's own start)
     start_clearance_m: float = 0.5         # random starts this far from walls (the robot can turn there)
     map_cache: int = 32                    # maps (with their observable masks) kept loaded
+    episodes_per_map: int = 2              # consecutive episodes (other starts) on one map: a map's observable
+                                           # mask costs about as much as an episode
+    observable_rays: int = 360             # the mask's rays per lattice point (the benchmark's 720: 2x the cost
+    observable_sample_m: float = 0.3       # for 0.1 % of the cells) and its lattice (the benchmark's 0.2 m)
     reward: RewardConfig = field(default_factory=RewardConfig)
     mapping: MappingConfig = field(default_factory=MappingConfig)
     sensor: SimSensorConfig = field(default_factory=lambda: SimSensorConfig(sensor="scan2d"))
