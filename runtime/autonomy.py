@@ -70,6 +70,7 @@ class Decision:
     stamp_s: float
     ms: float
     result: str          # "goal" | "done"
+    source: str = ""     # the goal's source ("dqn", "rescue", "frontier", ...), "" for done
 
 
 class Autonomy:
@@ -178,8 +179,10 @@ class Autonomy:
         return math.atan2(dense[i1, 1] - dense[i0, 1], dense[i1, 0] - dense[i0, 0])
 
     def take_events(self) -> list[Event]:
+        """This loop's events, then the explorer's own (e.g. a hybrid running frontier-only without its model)."""
         out, self._events = self._events, []
-        return out
+        explorer_events = getattr(self.explorer, "take_events", None)
+        return out + explorer_events() if explorer_events is not None else out
 
     # ------------------------------------------------------------------ goal life cycle
     def _decide_if_due(self, now: float) -> None:
@@ -204,7 +207,7 @@ class Autonomy:
             return False
         if result is None:
             return False
-        self.decisions.append(Decision(now, ms, "goal"))
+        self.decisions.append(Decision(now, ms, "goal", result.source))
         if self.goal is not None and self._same_goal(result):
             return False
         if self.goal is not None:

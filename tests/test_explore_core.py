@@ -176,8 +176,8 @@ def test_registry_builds_every_explorer_and_explains_unknown_names():
     for name in ("frontier", "explore-lite", "nearest", "rrt"):
         e = make_explorer(name, ExploreConfig(), 3)
         assert e.name == name and e.last is None
-    with pytest.raises(base.UnknownExplorer, match="unknown explorer 'dqn' .*explore-lite.*frontier"):
-        make_explorer("dqn")
+    with pytest.raises(base.UnknownExplorer, match="unknown explorer 'dqn-v9' .*dqn.*explore-lite.*frontier.*hybrid"):
+        make_explorer("dqn-v9")                  # (dqn / hybrid are registered: runtime/policy/explorer.py)
 
 
 def test_registry_is_open(monkeypatch):

@@ -96,8 +96,8 @@ def test_record_writes_decodable_pcap_and_can_log(cli, tmp_path):
 
 
 def test_unknown_explorer_fails_in_one_line(cli):
-    line = assert_clean_error(cli("sim", "--map", str(DEMO), "--explorer", "hybrid"))
-    assert "hybrid" in line
+    line = assert_clean_error(cli("sim", "--map", str(DEMO), "--explorer", "hybrid-v9"))   # (hybrid exists now)
+    assert "hybrid-v9" in line and "known:" in line
     line = assert_clean_error(cli("sim", "--map", str(REPO / "nope.yaml")))
     assert "nope.yaml" in line
     assert_clean_error(cli("bench", "explore", "--maps", str(DEMO), "--explorer", "nosuch", "--out", "/tmp/x"))

@@ -17,13 +17,14 @@ from runtime.cli import CliError
 
 from .closed_loop import RunSpec
 from .run_output import draw_coverage_curves
-from .runs import RunOptions, load_config, run_once, write_outputs
+from .runs import RunOptions, load_config, run_once, with_model, write_outputs
 
 
 def _one(map_yaml: str, explorer: str, opts: dict) -> dict:
     """One run in a worker: returns its summary (plus the coverage curve) or an error row."""
     try:
         settings, sim = load_config(opts["config"])
+        settings = with_model(settings, opts.get("model"))
         spec = RunSpec(map_yaml=Path(map_yaml), explorer=explorer, seed=opts["seed"],
                        localization=opts["localization"], max_distance_m=opts["max_distance"],
                        max_sim_s=opts["max_sim_s"], target=opts["target"], slip=opts["slip"])
@@ -43,7 +44,8 @@ def run_bench(maps: list[Path], explorers: list[str], args, config_path: Path | 
     opts = {"config": str(config_path) if config_path else None, "seed": args.seed,
             "localization": args.localization, "max_distance": args.max_distance, "max_sim_s": args.max_sim_s,
             "target": args.target, "slip": args.slip, "mode": args.mode, "sensor": args.sensor,
-            "speed": args.speed, "out": str(args.out)}
+            "speed": args.speed, "out": str(args.out),
+            "model": str(args.model) if getattr(args, "model", None) else None}
     jobs = [(str(m), e) for m in maps for e in explorers]
     results: list[dict] = []
     if args.jobs == 1:

@@ -8,6 +8,12 @@ One flat JSON object of numbers (``<name>_p50``, ``<name>_p99``, ``<name>_n``, m
   explore_lite baseline's decision on the same snapshot, interleaved call by call in the same run;
 - ``astar_ms``: A* across the scene; ``dwa_ms``: one DWA cycle at poses along that path;
 
+- ``decision_ms``: the learned explorers' DQN side of a decision (observation -> ONNX -> the 81 actions'
+  validity -> a valid goal; the rescue excluded), ``policy_onnx_ms``: the ONNX run alone, ``validity_ms`` and
+  ``observation_ms`` alone (runtime/policy/bench.py), CPU provider, one thread; the model is ``--model`` or the
+  config's (default ``runtime/models/hexplore_dqn.onnx``): without a usable one the two model figures are left
+  out and ``policy_model`` says why;
+
 plus ``machine``, ``threads``, the scene's frontier cells and explored fraction, and the information gain of full
 vs semi mapping along the same trajectory (``full_known_cells_per_m``, ``semi_known_cells_per_m``).
 
@@ -62,8 +68,11 @@ REPO = Path(__file__).resolve().parents[2]
 DEFAULT_SCENE = REPO / "tests" / "fixtures" / "bench_scene"
 DEFAULT_CONFIG = REPO / "configs" / "bench.toml"
 STAGES = ("map_update_ms", "rescue_ms", "explore_lite_ms", "astar_ms", "dwa_ms")
+POLICY_STAGES = ("decision_ms", "policy_onnx_ms", "validity_ms", "observation_ms")
 TARGETS = {"map_update_ms": "p99 <= 3", "rescue_ms": "p99 <= 10; p50 <= 0.3 x explore_lite",
-           "explore_lite_ms": "(the peer)", "astar_ms": "p99 <= 50", "dwa_ms": "p99 <= 5"}
+           "explore_lite_ms": "(the peer)", "astar_ms": "p99 <= 50", "dwa_ms": "p99 <= 5",
+           "decision_ms": "p99 <= 1 (rescue excluded)", "policy_onnx_ms": "(part of decision)",
+           "validity_ms": "(part of decision)", "observation_ms": "(part of decision)"}
 CHUNK_S = 1.0                    # simulated seconds of packets per simulator call (bounded memory)
 
 
@@ -82,6 +91,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="scene directory holding scene.toml (default: the committed bench scene)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, metavar="FILE",
                    help="TOML with the [explore.*] tables (default: configs/bench.toml)")
+    p.add_argument("--model", type=Path, metavar="FILE.onnx",
+                   help="the DQN model timed as decision_ms / policy_onnx_ms (default: the config's, i.e. "
+                        "runtime/models/hexplore_dqn.onnx)")
 
 
 def _command(args) -> int:
@@ -92,6 +104,8 @@ def _command(args) -> int:
             "--config", str(args.config)]
     if args.json is not None:
         argv += ["--json", str(args.json)]
+    if args.model is not None:
+        argv += ["--model", str(args.model.resolve())]
     return subprocess.run(argv, env=env).returncode
 
 
@@ -113,7 +127,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         check_arguments(args, ValueError)
-        figures = run(args.scene, args.reps, load_explore_config(args.config))
+        figures = run(args.scene, args.reps, load_explore_config(args.config),
+                      model=str(args.model) if args.model is not None else None)
     except (ValueError, OSError, PlanningFailure) as exc:     # ConfigError, MapFileError are ValueErrors
         print(f"hexplore: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 1
@@ -124,6 +139,7 @@ def main(argv: list[str] | None = None) -> int:
               f"(HEXPLORE_DEBUG=1 shows the traceback)", file=sys.stderr)
         return 2
     print(format_table(figures))
+    figures.pop("policy_model", None)              # a sentence for the table; the JSON holds numbers (and machine)
     if args.json is not None:
         args.json.write_text(json.dumps(figures, indent=1) + "\n")
     return 0
@@ -251,7 +267,7 @@ def machine() -> str:
             f"Python {platform.python_version()}")
 
 
-def run(scene_dir: Path, reps: int, explore: ExploreConfig | None = None) -> dict:
+def run(scene_dir: Path, reps: int, explore: ExploreConfig | None = None, model: str | None = None) -> dict:
     """Every figure of the bench, as one flat dict."""
     with ExitStack() as stack:
         pin_one_thread(stack)
@@ -268,6 +284,7 @@ def run(scene_dir: Path, reps: int, explore: ExploreConfig | None = None) -> dic
         fig |= percentiles("explore_lite_ms", decisions["explore_lite_ms"])
         fig |= percentiles("astar_ms", bench_astar(snapshot, reps))
         fig |= percentiles("dwa_ms", bench_dwa(snapshot, reps))
+        fig |= policy_figures(snapshot, reps, explore, model)
         fig["threads"] = max(fig["threads"], threads_in_use())
     fig |= {"scene_frontier_cells": frontier_cell_count(snapshot),
             "scene_explored_fraction": explored_fraction(snapshot, scene.world),
@@ -278,12 +295,35 @@ def run(scene_dir: Path, reps: int, explore: ExploreConfig | None = None) -> dic
     return fig
 
 
+def policy_figures(snapshot: MapSnapshot, reps: int, explore: ExploreConfig | None, model: str | None) -> dict:
+    """decision_ms / policy_onnx_ms (when the model is usable), validity_ms and observation_ms."""
+    from runtime.policy.bench import bench_policy, bench_validity
+    from runtime.policy.model_meta import ModelRefused
+    fig: dict = {}
+    for name, ms in bench_validity(snapshot, reps, config=explore).items():
+        fig |= percentiles(name, ms)
+    try:
+        timed = bench_policy(snapshot, reps, config=explore, model_path=model)
+    except ModelRefused as exc:
+        fig["policy_model"] = f"not timed: {' '.join(str(exc).split())}"     # (the table's, not the JSON's)
+        return fig
+    for name, ms in timed.items():
+        fig |= percentiles(name, ms)
+    return fig
+
+
 def format_table(fig: dict) -> str:
     rows = [f"hexplore bench latency ({fig['machine']}; threads={fig['threads']}, reps={fig['reps']})",
             f"{'stage':<16}{'p50 ms':>9}{'p99 ms':>9}{'n':>6}   target"]
     for name in STAGES:
         rows.append(f"{name:<16}{fig[name + '_p50']:>9.3f}{fig[name + '_p99']:>9.3f}{fig[name + '_n']:>6}   "
                     f"{TARGETS[name]}")
+    for name in POLICY_STAGES:
+        if name + "_n" in fig:
+            rows.append(f"{name:<16}{fig[name + '_p50']:>9.3f}{fig[name + '_p99']:>9.3f}{fig[name + '_n']:>6}   "
+                        f"{TARGETS[name]}")
+    if "policy_model" in fig:
+        rows.append(f"decision_ms / policy_onnx_ms {fig['policy_model']}")
     ratio = fig["rescue_ms_p50"] / fig["explore_lite_ms_p50"] if fig["explore_lite_ms_p50"] > 0 else float("inf")
     rows.append(f"rescue_ms_p50 / explore_lite_ms_p50 = {ratio:.3f}   (target <= 0.3)")
     rows.append(f"scene: {fig['scene_cells']} cells, {fig['scene_frontier_cells']} frontier cells, "

@@ -15,7 +15,8 @@ from pathlib import Path
 from runtime.cli import CliError
 
 from .closed_loop import RunSpec
-from .runs import MODES, SENSORS, RunError, RunOptions, check_explorer, load_config, run_once, write_outputs
+from .runs import (MODES, SENSORS, RunError, RunOptions, check_explorer, load_config, run_once, with_model,
+                   write_outputs)
 
 DEMO_MAP = Path(__file__).resolve().parent / "maps" / "dm_train_img_1605_c10.yaml"
 
@@ -75,6 +76,8 @@ def _run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-distance", type=float, default=1500.0, metavar="M", help="travel budget (default 1500 m)")
     p.add_argument("--max-sim-s", type=float, default=7200.0, metavar="S", help="sim-time budget")
     p.add_argument("--slip", type=float, default=0.0, help="simulated wheel scrub (0 = none)")
+    p.add_argument("--model", type=Path, metavar="FILE.onnx",
+                   help="the dqn / hybrid explorers' ONNX model (default: runtime/models/hexplore_dqn.onnx)")
 
 
 def _spec(args, map_yaml: Path, explorer: str) -> RunSpec:
@@ -99,9 +102,10 @@ def _sim(args) -> int:
         raise CliError("sim: --map MAP.yaml is required")
     _check_map(args.map)
     settings, sim = load_config(args.config)
+    settings = with_model(settings, getattr(args, "model", None))
     spec = _spec(args, args.map, args.explorer)
     try:
-        check_explorer(spec.explorer)
+        check_explorer(spec.explorer, settings)
         result = run_once(spec, settings, sim, RunOptions(args.mode, args.sensor, args.speed, args.record))
     except RunError as exc:
         raise CliError(str(exc)) from None
@@ -121,7 +125,7 @@ def _sim(args) -> int:
 def _demo(args) -> int:
     ns = argparse.Namespace(map=DEMO_MAP, explorer=args.explorer, mode="lockstep", sensor=args.sensor, speed=1.0,
                             seed=0, localization="odometry", config=None, target=0.95, max_distance=300.0,
-                            max_sim_s=900.0, slip=0.0, record=None, out=args.out)
+                            max_sim_s=900.0, slip=0.0, record=None, out=args.out, model=None)
     code = _sim(ns)
     print(f"map picture: {args.out / 'trajectory.png'} (runtime map over the truth, path in blue); "
           f"grid: {args.out / 'map.png'}")
@@ -131,9 +135,10 @@ def _demo(args) -> int:
 def _bench_explore(args) -> int:
     from .bench_explore import run_bench
     maps = _expand_maps(args.maps)
+    settings = with_model(load_config(args.config)[0], args.model)
     for name in args.explorer:
         try:
-            check_explorer(name)
+            check_explorer(name, settings)
         except RunError as exc:
             raise CliError(str(exc)) from None
     for m in maps:

@@ -26,8 +26,9 @@ from runtime.mapping.snapshot import GridGeometry
 
 # summary.json's fields in the order the issue lists them; anything else follows.
 SUMMARY_KEYS = ("map", "explorer", "coverage", "observable_fraction", "path_length_m", "distance_to_target_m",
-                "false_free_fraction", "decisions", "rescues", "collisions", "decision_ms_p50", "decision_ms_p99",
-                "termination", "sim_s", "wall_s", "mode", "sensor", "localization", "model_sha256")
+                "false_free_fraction", "decisions", "rescues", "dqn_goals", "collisions", "decision_ms_p50",
+                "decision_ms_p99", "decision_ms_by_source", "termination", "sim_s", "wall_s", "mode", "sensor",
+                "localization", "model_sha256")
 
 
 def map_placement(start_pose: tuple[float, float, float], truth: MapFile) -> FramePlacement:

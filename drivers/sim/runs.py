@@ -44,12 +44,23 @@ def load_config(path: str | Path | None) -> tuple[Settings, SimSensorConfig]:
         raise ConfigError(f"{Path(path).name}: {exc}") from None
 
 
-def check_explorer(name: str) -> None:
-    """Refuse an explorer that cannot run here, with one line (nothing silently falls back)."""
+def check_explorer(name: str, settings: Settings | None = None) -> None:
+    """Refuse an explorer that cannot run here, with one line (nothing silently falls back). With ``settings``
+    it is also built once (``dqn`` loads and checks its model: a missing, corrupt or mismatched one is refused)."""
     try:
-        resolve(name)
+        factory = resolve(name)
+        if settings is not None:
+            factory(settings.explore, 0)
     except Exception as exc:  # unknown name, missing model, import failure: all one line
         raise RunError(f"explorer '{name}' cannot run: {' '.join(str(exc).split()) or type(exc).__name__}") from None
+
+
+def with_model(settings: Settings, model: str | Path | None) -> Settings:
+    """``--model FILE``: the learned explorers' ONNX model (``[explore.policy] model_path``)."""
+    if model is None:
+        return settings
+    policy = dataclasses.replace(settings.explore.policy, model_path=str(Path(model).resolve()))
+    return dataclasses.replace(settings, explore=dataclasses.replace(settings.explore, policy=policy))
 
 
 def consistent(settings: Settings, sim: SimSensorConfig, sensor: str) -> tuple[Settings, SimSensorConfig]:
@@ -76,6 +87,7 @@ def summarize(result: RunResult, mode: str) -> dict:
     autonomy = result.runtime.autonomy
     ms = np.array([d.ms for d in autonomy.decisions], dtype=np.float64)
     rescues = getattr(autonomy.explorer, "rescues", None)
+    dqn_goals = getattr(autonomy.explorer, "dqn_goals", None)
     clearance = settings.robot.inscribed_radius_m + settings.mapping.inflation_margin_m
     model = getattr(autonomy.explorer, "model_path", None)
     return {
@@ -85,9 +97,11 @@ def summarize(result: RunResult, mode: str) -> dict:
         "distance_to_target_m": None if result.distance_to_target_m is None else round(result.distance_to_target_m, 3),
         "decisions": int(len(ms)),
         "rescues": int(rescues) if rescues is not None else 0,
+        "dqn_goals": int(dqn_goals) if dqn_goals is not None else 0,
         "collisions": int(result.collisions),
         "decision_ms_p50": round(float(np.percentile(ms, 50)), 4) if len(ms) else None,
         "decision_ms_p99": round(float(np.percentile(ms, 99)), 4) if len(ms) else None,
+        "decision_ms_by_source": decision_ms_by_source(autonomy.decisions),
         "termination": result.termination,
         "sim_s": round(result.sim_s, 3),
         "wall_s": round(result.wall_s, 3),
@@ -104,9 +118,21 @@ def summarize(result: RunResult, mode: str) -> dict:
             "travelled_odometry_m": round(autonomy.travelled_m, 3),
             "stage_times": result.stage_times,
             "events": _event_counts(result),
+            "rescue_reasons": dict(getattr(autonomy.explorer, "rescue_reasons", {})),
             "realtime": getattr(result, "realtime", None),
         },
     }
+
+
+def decision_ms_by_source(decisions) -> dict[str, dict]:
+    """Decision time (ms) of the explorer calls that produced a goal, by the goal's source:
+    ``{"dqn": {"p50", "p99", "n"}, "rescue": {...}}`` (``frontier`` for the frontier explorer, and so on)."""
+    by: dict[str, list[float]] = {}
+    for d in decisions:
+        if d.result == "goal":
+            by.setdefault(getattr(d, "source", "") or "unknown", []).append(d.ms)
+    return {k: {"p50": round(float(np.percentile(v, 50)), 4), "p99": round(float(np.percentile(v, 99)), 4),
+                "n": len(v)} for k, v in sorted(by.items())}
 
 
 def write_outputs(out_dir: Path, result: RunResult, mode: str) -> dict:

@@ -30,6 +30,9 @@ BUILTIN: dict[str, str] = {
     "explore-lite": "runtime.explore.explore_lite:ExploreLiteExplorer",
     "nearest": "runtime.explore.nearest:NearestExplorer",
     "rrt": "runtime.explore.rrt:RrtExplorer",
+    "dqn": "runtime.policy.explorer:dqn",
+    "hybrid": "runtime.policy.explorer:hybrid",
+    "hybrid-untrained": "runtime.policy.explorer:hybrid_untrained",
 }
 ENTRY_POINT_GROUP = "hexplore.explorers"
 

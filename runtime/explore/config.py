@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..config import ConfigError, from_dict, positive, read_toml
+from ..policy.config import PolicyConfig
 
 END_RULES = ("coverage", "stuck", "budget")
 
@@ -174,6 +175,7 @@ class ExploreConfig:
     explore_lite: ExploreLiteConfig = field(default_factory=ExploreLiteConfig)
     nearest: NearestConfig = field(default_factory=NearestConfig)
     rrt: RrtConfig = field(default_factory=RrtConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)    # dqn / hybrid (runtime/policy/config.py)
 
 
 def explore_config_from_toml(data: dict) -> ExploreConfig:

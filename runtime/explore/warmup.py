@@ -7,6 +7,7 @@ import numpy as np
 
 from ..mapping.layers import snapshot_from_tri
 from ..mapping.snapshot import FREE, OCCUPIED, UNKNOWN, GridGeometry
+from ..policy.model_meta import ModelRefused
 from .base import BUILTIN, make_explorer
 from .meanshift import bin_seeds, mean_shift
 
@@ -20,7 +21,10 @@ def warm_up() -> float:
     geometry = GridGeometry(0.05, 0.0, 0.0, 60, 60)
     snapshot = snapshot_from_tri(tri, geometry, (1.0, 1.5), 0.0)
     for name in BUILTIN:
-        explorer = make_explorer(name, None, 0)
+        try:
+            explorer = make_explorer(name, None, 0)
+        except ModelRefused:         # dqn without its model file: nothing of it to warm (it cannot run either)
+            continue
         for k in range(3):
             explorer.step(snapshot, 0.5 * k, 0.0)
     pts = np.array([[0.0, 0.0], [0.1, 0.0], [3.0, 3.0]])

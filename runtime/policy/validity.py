@@ -28,6 +28,8 @@ from .config import PolicyConfig
 
 REASONS = ("", "outside", "too_close", "not_free", "lethal", "unreachable", "low_gain")
 VALID, OUTSIDE, TOO_CLOSE, NOT_FREE, LETHAL, UNREACHABLE, LOW_GAIN = range(7)
+_REASON_NAMES = np.array(REASONS, dtype=object)      # code -> name, one vectorised lookup per decision
+_REASON_NAMES.setflags(write=False)
 
 
 @dataclass(frozen=True)
@@ -41,7 +43,7 @@ class Validity:
         return self.reason == VALID
 
     def reasons(self) -> tuple[str, ...]:
-        return tuple(REASONS[int(r)] for r in self.reason)
+        return tuple(_REASON_NAMES[self.reason].tolist())
 
 
 @numba.njit(cache=True, nogil=True)
@@ -75,8 +77,9 @@ def info_gain_kernel(tri, origin_x, origin_y, res, gx, gy, n_rays, r_min, r_max,
 
     Integer stepping on precomputed offsets: one table build per call (24 x 76 entries), then one add and one
     byte load per sample; goals whose whole disc lies inside the grid skip the bounds tests, the others stop a
-    ray at the grid's edge and add the rest of its samples as unknown (a straight ray that has left the grid
-    never re-enters it: the offsets are monotone along a ray)."""
+    ray at the grid's edge and add the rest of its samples as unknown (a ray from a cell inside the grid that
+    has left it never re-enters it: the offsets are monotone along a ray). Goals outside the grid are walked
+    sample by sample (unknown wherever outside)."""
     h, w = tri.shape
     dy, dx, flat, area = ray_tables(n_rays, r_min, r_max, res, w)
     n_steps = area.shape[0]
@@ -99,11 +102,15 @@ def info_gain_kernel(tri, origin_x, origin_y, res, gx, gy, n_rays, r_min, r_max,
                     if v != FREE:
                         total += area[i]
         else:
+            centre_inside = 0 <= iy0 < h and 0 <= ix0 < w
             for j in range(n_rays):
                 for i in range(n_steps):
                     iy = iy0 + dy[j, i]
                     ix = ix0 + dx[j, i]
                     if ix < 0 or iy < 0 or ix >= w or iy >= h:
+                        if not centre_inside:        # a ray from outside may still enter the grid
+                            total += area[i]
+                            continue
                         for rest in range(i, n_steps):
                             total += area[rest]
                         break
