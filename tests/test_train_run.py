@@ -5,7 +5,6 @@ import csv
 import dataclasses
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 
