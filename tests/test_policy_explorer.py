@@ -137,6 +137,18 @@ def test_goal_is_kept_between_decisions_without_running_the_network(model):
     assert not np.allclose(explorer.session.h, h)
 
 
+def test_a_report_on_the_autonomys_copy_of_a_reissued_goal_still_counts(model):
+    """A decision that re-issues the current goal's point is no new goal to the autonomy (it keeps its own
+    object, stamped earlier); the report on that object must still free the explorer to decide again."""
+    explorer = make_explorer("hybrid", _config(model), 0)
+    snap = _open_scene()
+    held = explorer.step(snap, 0.0, 0.0)
+    again = explorer.decide(snap, 0.5)
+    assert again != held and math.dist((again.x_m, again.y_m), (held.x_m, held.y_m)) < 0.01
+    explorer.report(held, "reached")
+    assert isinstance(explorer.step(snap, 0.6, 0.0), Goal)       # decided at once, not "kept"
+
+
 def test_an_explored_goal_is_dropped(model):
     """Once the unknown around the goal is mapped, the next re-check decides again."""
     explorer = make_explorer("hybrid", _config(model), 0)

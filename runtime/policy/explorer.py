@@ -145,9 +145,9 @@ class PolicyExplorer:
             if goal.source == DQN:
                 self._failed_last = True
         self.rescue.report(goal, outcome)          # its blacklist / visited memory covers the DQN's goals too
-        if self._current is not None and goal == self._current:
-            self._current = None
-            self._plan_now = True
+        if self._current is not None and _same_place(goal, self._current):
+            self._current = None                   # by place, not identity: the autonomy keeps its own copy of a
+            self._plan_now = True                  # goal re-issued at the same point (its _same_goal, 1 cm)
 
     # ------------------------------------------------------------------ one decision
     def decide(self, snapshot: MapSnapshot, now_s: float) -> Goal | Done | None:
@@ -245,6 +245,10 @@ class PolicyExplorer:
 
 
 REASON_NAMES = REASONS + ("repeat", "rejected")     # what ``last.skipped`` may hold ("" = valid, not taken)
+
+
+def _same_place(a: Goal, b: Goal) -> bool:
+    return abs(a.x_m - b.x_m) < 0.01 and abs(a.y_m - b.y_m) < 0.01
 
 
 def dqn(config: ExploreConfig | None = None, rng_seed: int = 0) -> PolicyExplorer:
