@@ -20,11 +20,17 @@ class RobotGeometry:
     max_decel_mps2: float = 2.0
     max_alpha_radps2: float = 3.0
     hardware_max_v_mps: float = 3.0    # the base's own limit; nothing may command more
+    passable_width_m: float = 0.66     # the openings the robot is built for: every opening at least this wide (the
+                                       # widest disc that passes, to the walls' faces) is open to the planner,
+                                       # reachability, the goal adapter and the benchmark's observable fraction
+                                       # (4 cm a side; narrower ones may be refused by the footprint test)
 
     def __post_init__(self) -> None:
         for name in ("length_m", "width_m", "max_v_mps", "max_omega_radps", "max_accel_mps2", "max_decel_mps2",
                      "max_alpha_radps2", "hardware_max_v_mps"):
             positive(name, getattr(self, name))
+        if self.passable_width_m < 0:
+            raise ValueError(f"passable_width_m must be >= 0 (got {self.passable_width_m}; 0 = inscribed + margin)")
         if self.max_v_mps > self.hardware_max_v_mps:
             raise ValueError("max_v_mps exceeds hardware_max_v_mps")
 

@@ -219,7 +219,7 @@ def test_start_escape_steps_out_of_the_inflation():
     tri = np.full((40, 40), FREE, np.uint8)
     tri[20, 20] = OCCUPIED
     snap = make_snapshot(tri)
-    start = (1.025 + 0.28, 1.025)            # 0.28 m from the obstacle: lethal, the edge is 0.31 m away
+    start = (1.025 + 0.26, 1.025)            # 0.25 m from the obstacle's centre: lethal, the edge is 0.295 m away
     with pytest.raises(StartOccupied):
         plan(snap, start, (1.8, 1.8))
     path = plan(snap, start, (1.8, 0.2), PlannerConfig(start_escape_radius_m=0.1))

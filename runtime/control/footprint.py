@@ -1,8 +1,14 @@
 """Exact collision of the robot's rectangle against occupied cells, for every pose of every rollout.
 
 What counts as an obstacle: OCCUPIED cells of ``MapSnapshot.tri`` (optionally UNKNOWN ones too), each a
-``res x res`` square. Not the inflated grid: the planner keeps the centre away from walls; here the true shape
-decides, so the robot can rotate alongside a wall or pass a doorway the inflation calls lethal for its centre.
+``res x res`` square, except where the latest revolutions' returns (``MapSnapshot.hits``, mapping/hits.py)
+explain a cell: there the returns themselves are the obstacle, so a wall is where they say, not at a 5 cm cell
+edge up to a cell in front of it (a 0.58 m robot has 4 cm a side in a 0.66 m door). A cell holding returns is
+tested point by point (a pose touches when a point lies inside the rectangle); a cell the grid holds occupied
+that some return explains but none lies in (the grid marks hits 3 cm beyond the return) is free; every other
+occupied cell stays a square (beyond the points' memory, unknown, out of sight). Not the inflated grid: the
+planner keeps the centre away from walls; here the true shape decides, so the robot can rotate alongside a wall
+or pass a doorway the inflation calls lethal for its centre.
 
 A pose collides when its rectangle (half-extents ``a`` along the heading, ``b`` across, padding included) and a
 cell square overlap or touch; the test is the separating-axis theorem on the four axes (grid x/y, robot
@@ -29,10 +35,10 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from ..mapping.hits import HitPoints
 from ..mapping.snapshot import OCCUPIED, UNKNOWN, MapSnapshot
+from .window_build import FAR_M, UNKNOWN_COST, _build_window, _distance_transform  # noqa: F401
 
-FAR_M = 1.0e6            # distance reported where the window holds no obstacle at all
-UNKNOWN_COST = 255       # MapSnapshot.cost of an unknown cell (the map stage's code)
 
 
 @dataclass(frozen=True)
@@ -51,16 +57,33 @@ class ObstacleWindow:
     resolution_m: float
     next_occ: np.ndarray | None = None
     cost: np.ndarray | None = None      # uint8 planner cost in the same crop (255 = unknown / beyond the map)
+    point_start: np.ndarray | None = None   # int64 (H*W+1): cell iy*W+ix's points are point_uv[start[c]:start[c+1]]
+    point_uv: np.ndarray | None = None      # float64 (M, 2): points in window cell units (x, y); a cell with points
+                                            # is that many points, not a square (see ``around``)
 
     def __post_init__(self) -> None:
         if self.next_occ is None:
             object.__setattr__(self, "next_occ", next_occupied(self.occ))
         if self.cost is None:
             object.__setattr__(self, "cost", np.zeros(self.occ.shape, dtype=np.uint8))
+        if self.point_start is None:
+            object.__setattr__(self, "point_start", np.zeros(self.occ.size + 1, dtype=np.int64))
+        if self.point_uv is None:
+            object.__setattr__(self, "point_uv", np.zeros((0, 2)))
+
+    @property
+    def points(self) -> tuple[np.ndarray, np.ndarray]:
+        """(point_start, point_uv), the kernels' arguments."""
+        return self.point_start, self.point_uv
 
     @classmethod
     def around(cls, snapshot: MapSnapshot, x_m: float, y_m: float, radius_m: float,
-               unknown_is_obstacle: bool = False) -> "ObstacleWindow":
+               unknown_is_obstacle: bool = False, use_points: bool = True) -> "ObstacleWindow":
+        """The window of cells within ``radius_m`` (a square). With ``use_points`` and the snapshot's ``hits``,
+        the returns replace the cells they explain: a cell holding a measured point, or the point the grid marked
+        for it, is no longer a square; every cell holding measured points (of the newest revolution that put
+        points there) is those points. Cells no return explains (beyond the points' memory, unknown) stay
+        squares."""
         geo = snapshot.geometry
         res = geo.resolution_m
         r = int(math.ceil(radius_m / res)) + 1
@@ -71,10 +94,14 @@ class ObstacleWindow:
         cost = np.empty((size, size), dtype=np.uint8)
         nxt = np.empty((size, size + 1), dtype=np.int32)
         dist = np.empty((size, size), dtype=np.float32)
+        hits = snapshot.hits if use_points and snapshot.hits is not None else HitPoints.empty()
+        ox, oy = geo.origin_x_m + x0 * res, geo.origin_y_m + y0 * res
+        start = np.zeros(size * size + 1, dtype=np.int64)
+        uv = np.empty((len(hits), 2))
         _build_window(snapshot.tri, snapshot.cost, y0, x0, bool(unknown_is_obstacle), np.float32(res), occ, cost,
-                      nxt, dist)
-        return cls(occ=occ, dist_m=dist, origin_x_m=geo.origin_x_m + x0 * res,
-                   origin_y_m=geo.origin_y_m + y0 * res, resolution_m=res, next_occ=nxt, cost=cost)
+                      nxt, dist, hits.xy_m, hits.mark_xy_m, hits.rev, ox, oy, res, start, uv)
+        return cls(occ=occ, dist_m=dist, origin_x_m=ox, origin_y_m=oy, resolution_m=res, next_occ=nxt, cost=cost,
+                   point_start=start, point_uv=uv[:start[-1]])
 
     def distance_at(self, x_m: float, y_m: float) -> float:
         """The distance transform at the cell holding the point (FAR_M beyond the window)."""
@@ -100,8 +127,8 @@ class ObstacleWindow:
         xs = np.ascontiguousarray(xs, dtype=np.float64)
         ys = np.ascontiguousarray(ys, dtype=np.float64)
         out = np.zeros(xs.shape[0], dtype=np.bool_)
-        _circles_blocked(self.occ, self.next_occ, self.dist_m, self.origin_x_m, self.origin_y_m, self.resolution_m,
-                         xs, ys, float(radius_m), out)
+        _circles_blocked(self.occ, self.next_occ, self.point_start, self.point_uv, self.dist_m, self.origin_x_m,
+                         self.origin_y_m, self.resolution_m, xs, ys, float(radius_m), out)
         return out
 
     def circle_clear(self, x_m: float, y_m: float, radius_m: float) -> bool:
@@ -109,13 +136,14 @@ class ObstacleWindow:
         res = self.resolution_m
         if self.distance_at(x_m, y_m) - res * math.sqrt(2.0) > radius_m:
             return True          # the nearest occupied centre is that far from the cell: no square is closer
-        return bool(_circle_clear(self.occ, self.next_occ, (x_m - self.origin_x_m) / res,
-                                  (y_m - self.origin_y_m) / res, radius_m / res))
+        return bool(_circle_clear(self.occ, self.next_occ, self.point_start, self.point_uv,
+                                  (x_m - self.origin_x_m) / res, (y_m - self.origin_y_m) / res, radius_m / res))
 
 
 @numba.njit(cache=True, nogil=True)
-def _circle_clear(occ, nxt, px, py, radius):  # pragma: no cover - compiled
-    """In cell units: no occupied square (visited through ``nxt``) within ``radius`` of (px, py)."""
+def _circle_clear(occ, nxt, ps, puv, px, py, radius):  # pragma: no cover - compiled
+    """In cell units: no occupied square (visited through ``nxt``) within ``radius`` of (px, py); a cell with
+    points counts by its points."""
     r = int(math.ceil(radius)) + 1
     h, w = occ.shape
     y0, y1 = max(int(py) - r, 0), min(int(py) + r + 1, h)
@@ -128,13 +156,18 @@ def _circle_clear(occ, nxt, px, py, radius):  # pragma: no cover - compiled
         while ix < x1:
             dx = max(abs(ix + 0.5 - px) - 0.5, 0.0)
             if math.sqrt(dx * dx + dy * dy) <= radius:
-                return False
+                c = iy * w + ix
+                if ps[c + 1] == ps[c]:
+                    return False
+                for j in range(ps[c], ps[c + 1]):
+                    if math.hypot(puv[j, 0] - px, puv[j, 1] - py) <= radius:
+                        return False
             ix = nxt[iy, ix + 1]
     return True
 
 
 @numba.njit(cache=True, nogil=True)
-def _circles_blocked(occ, nxt, dist, ox, oy, res, xs, ys, radius, out):  # pragma: no cover - compiled
+def _circles_blocked(occ, nxt, ps, puv, dist, ox, oy, res, xs, ys, radius, out):  # pragma: no cover - compiled
     """Per point: False when ``far_from_obstacles`` holds (its float32 arithmetic: numpy casts the Python floats
     to the float32 distance array's type), else ``not circle_clear`` (float64, FAR_M beyond the window)."""
     h, w = dist.shape
@@ -151,7 +184,7 @@ def _circles_blocked(occ, nxt, dist, ox, oy, res, xs, ys, radius, out):  # pragm
         if d - margin > radius:
             out[i] = False
         else:
-            out[i] = not _circle_clear(occ, nxt, (xs[i] - ox) / res, (ys[i] - oy) / res, radius / res)
+            out[i] = not _circle_clear(occ, nxt, ps, puv, (xs[i] - ox) / res, (ys[i] - oy) / res, radius / res)
 
 
 def next_occupied(occ: np.ndarray) -> np.ndarray:
@@ -163,97 +196,10 @@ def next_occupied(occ: np.ndarray) -> np.ndarray:
     return out
 
 
-@numba.njit(cache=True, nogil=True)
-def _build_window(tri, cost_src, y0, x0, unknown_is_obstacle, res32, occ, cost, nxt, dist):  # pragma: no cover
-    """One pass for ``ObstacleWindow.around``: the crop of ``tri`` (cells beyond the map free, or occupied with
-    ``unknown_is_obstacle``) as 0/1 ``occ``, the cost crop (UNKNOWN_COST beyond the map), the next-occupied-column
-    table and the distance transform in metres (FAR_M everywhere when nothing is occupied)."""
-    h, w = occ.shape
-    gh, gw = tri.shape
-    outside = 1 if unknown_is_obstacle else 0
-    any_occ = False
-    for iy in range(h):
-        gy = y0 + iy
-        for ix in range(w):
-            gx = x0 + ix
-            if 0 <= gy < gh and 0 <= gx < gw:
-                t = tri[gy, gx]
-                o = 1 if (t == OCCUPIED or (unknown_is_obstacle and t == UNKNOWN)) else 0
-                cost[iy, ix] = cost_src[gy, gx]
-            else:
-                o = outside
-                cost[iy, ix] = UNKNOWN_COST
-            occ[iy, ix] = o
-            any_occ = any_occ or o == 1
-        nxt[iy, w] = w
-        for ix in range(w - 1, -1, -1):
-            nxt[iy, ix] = ix if occ[iy, ix] else nxt[iy, ix + 1]
-    if any_occ:
-        _distance_transform(occ, res32, dist)
-    else:
-        dist[:, :] = np.float32(FAR_M)
-
-
-@numba.njit(cache=True, nogil=True)
-def _distance_transform(occ, res32, dist):  # pragma: no cover - compiled
-    """Exact Euclidean distance (cell centre to nearest occupied centre) times ``res32``, in float32: the squared
-    distances are integers, found exactly by Felzenszwalb & Huttenlocher's lower envelope of parabolas (columns,
-    then rows; the envelope's breakpoints compared as exact fractions), and the root is rounded once to float32.
-    This is what OpenCV's own DIST_MASK_PRECISE gives; its IPP path (the default in the opencv-python wheels)
-    differs from it by an ulp in some cells and, worse, from one call to the next on the same input
-    (opencv/opencv#24082), which a lock-step run must not depend on."""
-    h, w = occ.shape
-    big = (h + w) * (h + w) + 1                     # above any squared distance inside the window
-    g = np.empty((h, w), np.int64)                  # squared vertical distance to the column's nearest obstacle
-    last = np.full(w, -1, np.int64)
-    for iy in range(h):                             # down: the nearest obstacle at or above
-        for ix in range(w):
-            if occ[iy, ix]:
-                last[ix] = iy
-            g[iy, ix] = big if last[ix] < 0 else (iy - last[ix]) * (iy - last[ix])
-    last[:] = -1
-    for iy in range(h - 1, -1, -1):                 # up: at or below, if nearer
-        for ix in range(w):
-            if occ[iy, ix]:
-                last[ix] = iy
-            if last[ix] >= 0:
-                d = (last[ix] - iy) * (last[ix] - iy)
-                if d < g[iy, ix]:
-                    g[iy, ix] = d
-    v = np.empty(w, np.int64)                       # the envelope's parabolas (their columns), and where each
-    zn = np.empty(w, np.int64)                      # takes over: zn / zd (zd > 0), from the second one on
-    zd = np.empty(w, np.int64)
-    d2 = np.empty(w)                                # one row of squared distances, rooted in one tight loop
-    for iy in range(h):
-        k = -1
-        for q in range(w):
-            fq = g[iy, q]
-            if fq >= big:
-                continue                            # no obstacle in this column: no parabola
-            sn = sd = 0
-            while k >= 0:
-                p = v[k]
-                sn = (fq + q * q) - (g[iy, p] + p * p)       # parabola q overtakes p at sn / sd
-                sd = 2 * (q - p)
-                if k == 0 or sn * zd[k] > zn[k] * sd:
-                    break
-                k -= 1
-            k += 1
-            v[k] = q
-            zn[k], zd[k] = sn, sd
-        j = 0
-        for q in range(w):
-            while j < k and zn[j + 1] <= q * zd[j + 1]:      # the next parabola has taken over at q
-                j += 1
-            p = v[j]
-            d2[q] = (q - p) * (q - p) + g[iy, p]
-        for q in range(w):
-            dist[iy, q] = np.float32(math.sqrt(d2[q])) * res32
-
-
 @numba.njit(inline="always")
-def _pose_hits(occ, nxt, ox, oy, res, px, py, c, s, a, b):  # pragma: no cover - compiled
-    """Exact SAT test of one rectangle pose against every occupied cell under its bounding box."""
+def _pose_hits(occ, nxt, ps, puv, ox, oy, res, px, py, c, s, a, b):  # pragma: no cover - compiled
+    """Exact SAT test of one rectangle pose against every occupied cell under its bounding box; a cell with points
+    touches only if one of its points lies inside the rectangle."""
     h = 0.5 * res
     ac, as_ = abs(c), abs(s)
     ex = a * ac + b * as_                  # rectangle's half-extent along grid x
@@ -275,13 +221,20 @@ def _pose_hits(occ, nxt, ox, oy, res, px, py, c, s, a, b):  # pragma: no cover -
         while ix <= x1:
             dx = ox + (ix + 0.5) * res - px
             if abs(dx) <= h + ex and abs(dx * c + dy * s) <= eu and abs(-dx * s + dy * c) <= ev:
-                return True
+                k = iy * ww + ix
+                if ps[k + 1] == ps[k]:
+                    return True
+                for j in range(ps[k], ps[k + 1]):
+                    qx = ox + puv[j, 0] * res - px
+                    qy = oy + puv[j, 1] * res - py
+                    if abs(qx * c + qy * s) <= a and abs(-qx * s + qy * c) <= b:
+                        return True
             ix = nxt[iy, ix + 1]
     return False
 
 
 @numba.njit(cache=True, nogil=True)
-def first_collisions(xs, ys, yaws, occ, nxt, dist_m, cost, ox, oy, res, a, b, first_hit, pose_dist,
+def first_collisions(xs, ys, yaws, occ, nxt, ps, puv, dist_m, cost, ox, oy, res, a, b, first_hit, pose_dist,
                      pose_cost):  # pragma: no cover - compiled
     """For each rollout k: ``first_hit[k]`` = index of its first colliding pose (-1 if none),
     ``pose_dist[k, t]`` = the obstacle distance at pose t's centre (cell lookup; 0 from the first collision on) and
@@ -308,8 +261,8 @@ def first_collisions(xs, ys, yaws, occ, nxt, dist_m, cost, ox, oy, res, a, b, fi
             pose_cost[k, t] = cost[iy, ix]
             if d > far:
                 continue
-            if d < near or _pose_hits(occ, nxt, ox, oy, res, px, py, math.cos(yaws[k, t]), math.sin(yaws[k, t]),
-                                      a, b):
+            if d < near or _pose_hits(occ, nxt, ps, puv, ox, oy, res, px, py, math.cos(yaws[k, t]),
+                                      math.sin(yaws[k, t]), a, b):
                 first_hit[k] = t
                 pose_dist[k, t] = 0.0
                 pose_cost[k, t] = UNKNOWN_COST
@@ -335,7 +288,7 @@ def scan_rollouts(window: ObstacleWindow, xs: np.ndarray, ys: np.ndarray, yaws: 
     pose_dist = np.empty(xs.shape, dtype=np.float64)
     pose_cost = np.empty(xs.shape, dtype=np.uint8)
     first_collisions(np.ascontiguousarray(xs), np.ascontiguousarray(ys), np.ascontiguousarray(yaws), window.occ,
-                     window.next_occ, window.dist_m, window.cost, window.origin_x_m, window.origin_y_m,
+                     window.next_occ, window.point_start, window.point_uv, window.dist_m, window.cost, window.origin_x_m, window.origin_y_m,
                      window.resolution_m, half_length_m, half_width_m, first_hit, pose_dist, pose_cost)
     return RolloutScan(first_hit, pose_dist, pose_cost)
 
@@ -348,13 +301,13 @@ def check_rollouts(window: ObstacleWindow, xs: np.ndarray, ys: np.ndarray, yaws:
 
 
 @numba.njit(cache=True, nogil=True)
-def _count_hits(xs, ys, yaws, rows, occ, nxt, ox, oy, res, a, b, out):  # pragma: no cover - compiled
+def _count_hits(xs, ys, yaws, rows, occ, nxt, ps, puv, ox, oy, res, a, b, out):  # pragma: no cover - compiled
     for j in range(rows.shape[0]):
         k = rows[j]
         n = 0
         for t in range(xs.shape[1]):
-            if _pose_hits(occ, nxt, ox, oy, res, xs[k, t], ys[k, t], math.cos(yaws[k, t]), math.sin(yaws[k, t]),
-                          a, b):
+            if _pose_hits(occ, nxt, ps, puv, ox, oy, res, xs[k, t], ys[k, t], math.cos(yaws[k, t]),
+                          math.sin(yaws[k, t]), a, b):
                 n += 1
         out[j] = n
 
@@ -366,7 +319,7 @@ def count_hits(window: ObstacleWindow, xs: np.ndarray, ys: np.ndarray, yaws: np.
     rows = np.ascontiguousarray(rows, dtype=np.int64)
     out = np.zeros(len(rows), dtype=np.int64)
     _count_hits(np.ascontiguousarray(xs), np.ascontiguousarray(ys), np.ascontiguousarray(yaws), rows, window.occ,
-                window.next_occ, window.origin_x_m, window.origin_y_m, window.resolution_m, half_length_m,
+                window.next_occ, window.point_start, window.point_uv, window.origin_x_m, window.origin_y_m, window.resolution_m, half_length_m,
                 half_width_m, out)
     return out
 
@@ -384,13 +337,14 @@ def clear_padding(window: ObstacleWindow, x_m: float, y_m: float, yaw_rad: float
 def pose_collides(window: ObstacleWindow, x_m: float, y_m: float, yaw_rad: float, half_length_m: float,
                   half_width_m: float) -> bool:
     """The exact test for one pose (no distance shortcut)."""
-    return bool(_pose_hits_py(window.occ, window.next_occ, window.origin_x_m, window.origin_y_m, window.resolution_m, x_m, y_m,
-                              math.cos(yaw_rad), math.sin(yaw_rad), half_length_m, half_width_m))
+    return bool(_pose_hits_py(window.occ, window.next_occ, window.point_start, window.point_uv, window.origin_x_m,
+                              window.origin_y_m, window.resolution_m, x_m, y_m, math.cos(yaw_rad), math.sin(yaw_rad),
+                              half_length_m, half_width_m))
 
 
 @numba.njit(cache=True)
-def _pose_hits_py(occ, nxt, ox, oy, res, px, py, c, s, a, b):  # pragma: no cover - compiled
-    return _pose_hits(occ, nxt, ox, oy, res, px, py, c, s, a, b)
+def _pose_hits_py(occ, nxt, ps, puv, ox, oy, res, px, py, c, s, a, b):  # pragma: no cover - compiled
+    return _pose_hits(occ, nxt, ps, puv, ox, oy, res, px, py, c, s, a, b)
 
 
 def warm_up() -> None:

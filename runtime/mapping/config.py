@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from ..config import positive
+from .hits import HitMemoryConfig
 
 
 def logit(p: float) -> float:
@@ -118,6 +119,7 @@ class MappingConfig:
     max_pose_extrapolation_s: float = 0.15   # scans newer than the last odometry pose by more than this: skipped
     projection: ProjectionConfig = field(default_factory=ProjectionConfig)
     boundary: BoundaryConfig = field(default_factory=BoundaryConfig)
+    hits: HitMemoryConfig = field(default_factory=HitMemoryConfig)   # the points the footprint test uses
 
     def __post_init__(self) -> None:
         for name in ("resolution_m", "initial_size_m", "grow_margin_m"):

@@ -47,13 +47,31 @@ class InflationRadii:
                             # half a cell from its far side (``MappingConfig.lethal_from``)
 
     @classmethod
-    def of(cls, robot: RobotGeometry, margin_m: float, slack_m: float = 0.0) -> "InflationRadii":
+    def of(cls, robot: RobotGeometry, margin_m: float, slack_m: float = 0.0,
+           resolution_m: float | None = None) -> "InflationRadii":
+        """Lethal at inscribed + margin, or less where ``robot.passable_width_m`` needs it (``passable_lethal_m``,
+        given the grid's ``resolution_m``)."""
         lethal = robot.inscribed_radius_m + margin_m
+        if resolution_m is not None and robot.passable_width_m > 0:
+            lethal = min(lethal, passable_lethal_m(robot.passable_width_m, resolution_m) - slack_m)
         return cls(lethal_m=lethal, ramp_m=max(robot.circumscribed_radius_m, lethal), slack_m=slack_m)
 
     def pad_cells(self, resolution_m: float) -> int:
         """How far (cells) a changed cell's influence on lethal/cost reaches."""
         return int(math.ceil(self.ramp_m / resolution_m)) + 1
+
+
+def passable_lethal_m(passable_width_m: float, resolution_m: float) -> float:
+    """The largest lethal radius (centre to an occupied cell's centre) that keeps every opening
+    ``passable_width_m`` wide open on a grid of ``resolution_m``, at any angle and offset to the grid.
+
+    Why less than half the width: an occupied cell's centre can lie up to half a cell diagonal in front of the face
+    the returns put it for (a wall rotated against the grid, a return marked near a cell's front corner), and the
+    squeeze rule (reachability.py) lets the path through where lethal discs meet at a cell corner. With 0.66 m on
+    5 cm cells this is 0.33 - 0.035 = 0.295 m, below the 0.31 m of inscribed + margin: openings down to about
+    0.60 m then look open to the planner, and the controller's exact footprint test (on the returns themselves)
+    is the judge of the last centimetres; the autonomy fails such a goal quickly (autonomy.py)."""
+    return 0.5 * passable_width_m - resolution_m * math.sqrt(0.5)
 
 
 def obstacle_distance_m(tri: np.ndarray, resolution_m: float) -> np.ndarray:

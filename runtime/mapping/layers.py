@@ -61,7 +61,7 @@ def snapshot_from_tri(tri: np.ndarray, geometry: GridGeometry, robot_xy: tuple[f
     if tri.shape != (geometry.height, geometry.width):
         raise ValueError(f"tri shape {tri.shape} does not match geometry {(geometry.height, geometry.width)}")
     layers = PlanningLayers(tri, geometry.resolution_m,
-                            InflationRadii.of(robot, config.inflation_margin_m, config.lethal_slack_m),
+                            InflationRadii.of(robot, config.inflation_margin_m, config.lethal_slack_m, geometry.resolution_m),
                             config.unknown_is_lethal)
     seeds = reach_seeds(layers.passable, geometry, robot_xy, config.reach_seed_radius_m)
     reach = Reachability(config.reach_coarsen).field(layers.passable, seeds, geometry.resolution_m)

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .hits import HitPoints
 from .mapio import FREE, OCCUPIED, UNKNOWN  # noqa: F401  (tri-state codes, re-exported)
 
 
@@ -53,6 +54,8 @@ class MapSnapshot:
       lethal, 255 unknown.
     - ``reach_m``: float32 path distance from the robot's cell over non-lethal known-free cells (inf where not
       reachable); a goal check is one lookup.
+    - ``hits``: the latest revolutions' returns as points (mapping/hits.py), for the controller's sub-cell
+      footprint test; None where the map did not come from scans (a loaded map, a test grid).
     """
     stamp_s: float
     geometry: GridGeometry
@@ -64,6 +67,7 @@ class MapSnapshot:
     robot_xy_m: tuple[float, float]
     robot_yaw_rad: float
     boundary: np.ndarray | None = None    # bool mask of cells inside the exploration boundary, if one is set
+    hits: HitPoints | None = None
 
     @property
     def robot_cell(self) -> tuple[int, int]:

@@ -31,6 +31,7 @@ from .boundary import boundary_mask
 from .config import MappingConfig
 from .grid import LogOddsGrid
 from .grid_io import load_grid, save_grid
+from .hits import HitMemory
 from .inflation import InflationRadii, PlanningLayers
 from .layers import reach_seeds
 from .mapio import MapFileError
@@ -68,12 +69,14 @@ class MapStage:
         self.robot = robot or RobotGeometry()
         self.projector = Projector(self.config.projection, mount)
         self.grid = LogOddsGrid(self.config, geometry)     # default: initial_size_m square about the odom origin
-        self.radii = InflationRadii.of(self.robot, self.config.inflation_margin_m, self.config.lethal_slack_m)
+        self.radii = InflationRadii.of(self.robot, self.config.inflation_margin_m, self.config.lethal_slack_m,
+                                        self.config.resolution_m)
         self.layers = PlanningLayers(self.grid.tri, self.config.resolution_m, self.radii,
                                      self.config.unknown_is_lethal)
         self._reach = Reachability(self.config.reach_coarsen)
         self._reach.rebuild(self.layers.passable)
         self._boundary = boundary_mask(self.config.boundary, self.grid.geometry)
+        self.hits = HitMemory(self.config.hits, self.config.hit_offset_m)   # points for the footprint test
         self.make_snapshots = make_snapshots    # False: update only (offline information-gain runs)
         self.snapshot: MapSnapshot | None = None
         self.skipped: Counter[str] = Counter()
@@ -102,6 +105,7 @@ class MapStage:
         except PoseUnavailable:
             return self._skip("pose_unavailable")
         heading = pyaw + angles
+        self.hits.add(px, py, heading, ranges, hit)
         if self.config.hit_offset_m > 0:
             ranges = np.where(hit, ranges + self.config.hit_offset_m, ranges)
         ex = px + ranges * np.cos(heading)
@@ -154,7 +158,7 @@ class MapStage:
         return MapSnapshot(stamp_s=stamp_s, geometry=g, tri=self.grid.tri.copy(), logodds=self.grid.logodds.copy(),
                            lethal=self.layers.lethal.copy(), cost=self.layers.cost.copy(), reach_m=reach,
                            robot_xy_m=(float(robot_xy[0]), float(robot_xy[1])), robot_yaw_rad=float(robot_yaw),
-                           boundary=self._boundary)
+                           boundary=self._boundary, hits=self.hits.points(*robot_xy))
 
     # ---------------------------------------------------------------- persistence
     def save(self, yaml_path) -> None:

@@ -172,7 +172,8 @@ class AStarPlanner:
                          config.heuristic_weight * (1.0 + TIE_BREAK))
         self._run_bounded(search, expired, cells)
         path_cells = search.cells()
-        kept = kernels.prune(path_cells, lethal, cost, lut) if config.prune else np.arange(len(path_cells))
+        kept = (kernels.prune(path_cells, lethal, cost, lut, config.prune_keep_cost) if config.prune
+                else np.arange(len(path_cells)))
         return _to_path(snapshot, path_cells, kept, start_xy, goal_xy, search, s_cell != search_start)
 
     def _run_bounded(self, search: _Search, expired: Callable[[], bool] | None, cells: dict) -> None:

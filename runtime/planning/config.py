@@ -22,6 +22,9 @@ class PlannerConfig:
     deadline_check_every: int = 16_384  # expansions between calls of the caller's ``expired()``
     heuristic_weight: float = 1.0       # > 1 is weighted A*: fewer expansions, paths up to that factor longer
     prune: bool = True                  # line-of-sight shortcutting of the cell path
+    prune_keep_cost: int = 150          # ... never skipping a cell whose cost byte is this or more (< ~0.34 m from
+                                        # a wall: a door narrower than ~0.68 m); 256 = off. 126 (~0.37 m) also
+                                        # caught 0.72 m doors but left staircases round corridor corners
     start_escape_radius_m: float = 0.0  # a start inside lethal cells may step to the nearest free cell this close
 
     def __post_init__(self) -> None:
@@ -29,6 +32,8 @@ class PlannerConfig:
             raise ValueError(f"cost_weight must be >= 0 (got {self.cost_weight})")
         if self.unknown_cost < 0:
             raise ValueError(f"unknown_cost must be >= 0 (got {self.unknown_cost})")
+        if not 0 <= self.prune_keep_cost <= 256:
+            raise ValueError(f"prune_keep_cost must be in [0, 256] (got {self.prune_keep_cost})")
         positive("max_expansions", self.max_expansions)
         positive("deadline_check_every", self.deadline_check_every)
         if not self.heuristic_weight >= 1.0:

@@ -191,12 +191,15 @@ def segment_clear(lethal, cost, lut, y0, x0, y1, x1, max_mult):  # pragma: no co
 
 
 @numba.njit(cache=True, nogil=True)
-def prune(cells, lethal, cost, lut):  # pragma: no cover - compiled
+def prune(cells, lethal, cost, lut, keep_cost=256):  # pragma: no cover - compiled
     """Indices of the cells kept by greedy line-of-sight shortcutting.
 
     From each kept cell, the path jumps to the farthest later cell it can see, where "see" also requires that no
     cell on the shortcut costs more than the worst cell of the stretch it replaces: shortcuts may not cut
-    through the inflation ramp the search chose to skirt.
+    through the inflation ramp the search chose to skirt. A cell whose cost byte is ``keep_cost`` or more (deep
+    in the ramp: a door, a narrow passage) is never skipped, so the path through a tight opening stays the
+    search's own, down the ramp's valley along the opening's axis, instead of a chord that enters it at an angle
+    the body cannot turn out of (a 0.58 m robot in a 0.68 m door must be within ~5 degrees of its axis).
     """
     n = cells.shape[0]
     keep = np.empty(n, dtype=np.int64)
@@ -207,7 +210,10 @@ def prune(cells, lethal, cost, lut):  # pragma: no cover - compiled
         best = anchor + 1
         worst = max(lut[cost[cells[anchor, 0], cells[anchor, 1]]], lut[cost[cells[best, 0], cells[best, 1]]])
         j = anchor + 2
-        while j < n:
+        tight = (cost[cells[anchor, 0], cells[anchor, 1]] >= keep_cost
+                 or cost[cells[best, 0], cells[best, 1]] >= keep_cost)
+        while j < n and not tight:
+            tight = cost[cells[j, 0], cells[j, 1]] >= keep_cost
             worst = max(worst, lut[cost[cells[j, 0], cells[j, 1]]])
             if not segment_clear(lethal, cost, lut, cells[anchor, 0], cells[anchor, 1], cells[j, 0],
                                  cells[j, 1], worst):

@@ -1,0 +1,143 @@
+"""The obstacle window's compiled build (crop, points replacing the cells they explain, next-occupied table) and
+its exact distance transform (cell centre to the nearest occupied centre).
+
+Kept apart from footprint.py, which holds the tests that read the window; the build is the same bytes every time
+for the same input, which a lock-step run depends on (see ``_distance_transform``).
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from ..mapping.snapshot import OCCUPIED, UNKNOWN
+
+FAR_M = 1.0e6            # distance reported where the window holds no obstacle at all
+UNKNOWN_COST = 255       # MapSnapshot.cost of an unknown cell (the map stage's code)
+
+
+@numba.njit(cache=True, nogil=True)
+def _build_window(tri, cost_src, y0, x0, unknown_is_obstacle, res32, occ, cost, nxt, dist, hxy, hmark, hrev, ox, oy,
+                  res, start, uv):  # pragma: no cover - compiled
+    """One pass for ``ObstacleWindow.around``: the crop of ``tri`` (cells beyond the map free, or occupied with
+    ``unknown_is_obstacle``) as 0/1 ``occ``, the cost crop (UNKNOWN_COST beyond the map), the points that replace
+    the cells they explain (``start``/``uv``, see ``around``), the next-occupied-column table and the distance
+    transform in metres (FAR_M everywhere when nothing is occupied)."""
+    h, w = occ.shape
+    gh, gw = tri.shape
+    outside = 1 if unknown_is_obstacle else 0
+    for iy in range(h):
+        gy = y0 + iy
+        for ix in range(w):
+            gx = x0 + ix
+            if 0 <= gy < gh and 0 <= gx < gw:
+                t = tri[gy, gx]
+                occ[iy, ix] = 1 if (t == OCCUPIED or (unknown_is_obstacle and t == UNKNOWN)) else 0
+                cost[iy, ix] = cost_src[gy, gx]
+            else:
+                occ[iy, ix] = outside
+                cost[iy, ix] = UNKNOWN_COST
+    n = hrev.shape[0]
+    if n:
+        newest = np.full(h * w, -1, np.int64)           # per cell: the newest revolution with points in it
+        explained = np.zeros(h * w, np.uint8)
+        cell = np.full(n, -1, np.int64)
+        for k in range(n):
+            ix = int(math.floor((hmark[k, 0] - ox) / res))
+            iy = int(math.floor((hmark[k, 1] - oy) / res))
+            if 0 <= ix < w and 0 <= iy < h:
+                explained[iy * w + ix] = 1
+            ix = int(math.floor((hxy[k, 0] - ox) / res))
+            iy = int(math.floor((hxy[k, 1] - oy) / res))
+            if 0 <= ix < w and 0 <= iy < h:
+                c = iy * w + ix
+                cell[k] = c
+                explained[c] = 1
+                if hrev[k] > newest[c]:
+                    newest[c] = hrev[k]
+        for k in range(n):                               # counts, then offsets, then the points themselves
+            c = cell[k]
+            if c >= 0 and hrev[k] == newest[c]:
+                start[c + 1] += 1
+        for c in range(h * w):
+            start[c + 1] += start[c]
+        fill = start[:h * w].copy()
+        for k in range(n):
+            c = cell[k]
+            if c >= 0 and hrev[k] == newest[c]:
+                uv[fill[c], 0] = (hxy[k, 0] - ox) / res
+                uv[fill[c], 1] = (hxy[k, 1] - oy) / res
+                fill[c] += 1
+        for c in range(h * w):
+            if start[c + 1] > start[c]:
+                occ[c // w, c % w] = 1
+            elif explained[c]:
+                occ[c // w, c % w] = 0
+    any_occ = False
+    for iy in range(h):
+        nxt[iy, w] = w
+        for ix in range(w - 1, -1, -1):
+            nxt[iy, ix] = ix if occ[iy, ix] else nxt[iy, ix + 1]
+            any_occ = any_occ or occ[iy, ix] == 1
+    if any_occ:
+        _distance_transform(occ, res32, dist)
+    else:
+        dist[:, :] = np.float32(FAR_M)
+
+
+@numba.njit(cache=True, nogil=True)
+def _distance_transform(occ, res32, dist):  # pragma: no cover - compiled
+    """Exact Euclidean distance (cell centre to nearest occupied centre) times ``res32``, in float32: the squared
+    distances are integers, found exactly by Felzenszwalb & Huttenlocher's lower envelope of parabolas (columns,
+    then rows; the envelope's breakpoints compared as exact fractions), and the root is rounded once to float32.
+    This is what OpenCV's own DIST_MASK_PRECISE gives; its IPP path (the default in the opencv-python wheels)
+    differs from it by an ulp in some cells and, worse, from one call to the next on the same input
+    (opencv/opencv#24082), which a lock-step run must not depend on."""
+    h, w = occ.shape
+    big = (h + w) * (h + w) + 1                     # above any squared distance inside the window
+    g = np.empty((h, w), np.int64)                  # squared vertical distance to the column's nearest obstacle
+    last = np.full(w, -1, np.int64)
+    for iy in range(h):                             # down: the nearest obstacle at or above
+        for ix in range(w):
+            if occ[iy, ix]:
+                last[ix] = iy
+            g[iy, ix] = big if last[ix] < 0 else (iy - last[ix]) * (iy - last[ix])
+    last[:] = -1
+    for iy in range(h - 1, -1, -1):                 # up: at or below, if nearer
+        for ix in range(w):
+            if occ[iy, ix]:
+                last[ix] = iy
+            if last[ix] >= 0:
+                d = (last[ix] - iy) * (last[ix] - iy)
+                if d < g[iy, ix]:
+                    g[iy, ix] = d
+    v = np.empty(w, np.int64)                       # the envelope's parabolas (their columns), and where each
+    zn = np.empty(w, np.int64)                      # takes over: zn / zd (zd > 0), from the second one on
+    zd = np.empty(w, np.int64)
+    d2 = np.empty(w)                                # one row of squared distances, rooted in one tight loop
+    for iy in range(h):
+        k = -1
+        for q in range(w):
+            fq = g[iy, q]
+            if fq >= big:
+                continue                            # no obstacle in this column: no parabola
+            sn = sd = 0
+            while k >= 0:
+                p = v[k]
+                sn = (fq + q * q) - (g[iy, p] + p * p)       # parabola q overtakes p at sn / sd
+                sd = 2 * (q - p)
+                if k == 0 or sn * zd[k] > zn[k] * sd:
+                    break
+                k -= 1
+            k += 1
+            v[k] = q
+            zn[k], zd[k] = sn, sd
+        j = 0
+        for q in range(w):
+            while j < k and zn[j + 1] <= q * zd[j + 1]:      # the next parabola has taken over at q
+                j += 1
+            p = v[j]
+            d2[q] = (q - p) * (q - p) + g[iy, p]
+        for q in range(w):
+            dist[iy, q] = np.float32(math.sqrt(d2[q])) * res32

@@ -1,0 +1,67 @@
+"""Closed loop (lock-step, sensor noise on) through doors the 0.58 m robot fits, from the door-scene generator.
+
+Each CI case failed before the footprint test used the returns themselves (sub-cell walls), the planner's lethal
+radius came from ``RobotGeometry.passable_width_m`` and A* stopped cutting chords into tight openings: the robot
+stopped at the door (``all_blacklisted``, the far room never entered) or stalled nose-first at a jamb through 15
+recoveries. The whole 0.60-0.80 m sweep is ``slow`` (test_door_sweep.py).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from door_scenes import TRUTH_RES_M, DoorScene, widths_m
+from drivers.sim.closed_loop import LockstepSim, RunSpec
+from drivers.sim.sim_config import SimSensorConfig
+from runtime.mapping.mapio import FREE, load_map
+from runtime.settings import Settings
+
+
+def drive(scene: DoorScene, tmp_path, sensor: str = "scan2d", max_sim_s: float = 90.0, seed: int = 3):
+    spec = RunSpec(map_yaml=scene.write(tmp_path), explorer="frontier", seed=seed, max_sim_s=max_sim_s)
+    return LockstepSim(spec, Settings(), SimSensorConfig(sensor=sensor)).run()
+
+
+def through(scene: DoorScene, result) -> bool:
+    return any(scene.far_side(x, y) for x, y in result.trajectory[:, 1:3])
+
+
+@pytest.mark.parametrize("scene,sensor", [
+    (DoorScene("two_rooms", 0.66, 10.0), "scan2d"),            # was refused by the planner (all_blacklisted)
+    (DoorScene("two_rooms", 0.70, 10.0, 0.025), "scan2d"),     # ... at another sub-cell offset
+    (DoorScene("two_rooms", 0.70, 27.0), "scan2d"),            # was 5 failed goals, 15 recoveries at the jamb
+    (DoorScene("two_rooms", 0.68, 27.0, 0.025), "scan2d"),
+    (DoorScene("two_rooms", 0.66, 10.0), "packets"),
+], ids=lambda v: v.name if isinstance(v, DoorScene) else v)
+def test_the_robot_drives_through_a_door_it_fits(tmp_path, scene, sensor):
+    result = drive(scene, tmp_path, sensor)
+    assert result.collisions == 0
+    assert through(scene, result), (result.termination, dict(result.runtime.autonomy.outcomes))
+    assert result.curve[-1][1] >= 0.95, result.curve[-1]
+
+
+@pytest.mark.parametrize("layout", ["two_rooms", "side_door"])
+@pytest.mark.parametrize("width_m", [0.60, 0.67, 0.80])
+def test_the_door_is_exactly_as_wide_as_asked_in_the_truth(tmp_path, layout, width_m):
+    """The effective width (free run across the door, to the occupied cells' edges) is the scene's width."""
+    scene = DoorScene(layout, width_m, angle_deg=20.0, offset_m=0.013)
+    truth = load_map(scene.write(tmp_path))
+    free = truth.tri == FREE
+    if layout == "two_rooms":            # the wall is at x in [4.1, 4.25]: its middle column
+        line = free[:, truth.cell_of(4.17, 2.1)[1]]
+    else:                                # the wall is at y in [1.1, 1.25]: its middle row
+        line = free[truth.cell_of(4.0, 1.17)[0], :]
+    assert np.count_nonzero(line) * TRUTH_RES_M == pytest.approx(width_m, abs=1e-9)
+
+
+def test_the_start_is_turned_and_shifted_against_the_grid(tmp_path):
+    a = load_map(DoorScene("two_rooms", 0.7).write(tmp_path)).start
+    b = load_map(DoorScene("two_rooms", 0.7, angle_deg=45.0, offset_m=0.02).write(tmp_path)).start
+    assert b[0] - a[0] == pytest.approx(0.02) and b[1] - a[1] == pytest.approx(0.02)
+    assert b[2] - a[2] == pytest.approx(np.radians(45.0))
+
+
+def test_the_sweep_covers_060_to_080_in_2_cm_steps():
+    ws = widths_m()
+    assert ws[0] == 0.60 and ws[-1] == 0.80 and len(ws) == 11
+    assert np.allclose(np.diff(ws), 0.02)
