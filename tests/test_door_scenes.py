@@ -65,3 +65,25 @@ def test_the_sweep_covers_060_to_080_in_2_cm_steps():
     ws = widths_m()
     assert ws[0] == 0.60 and ws[-1] == 0.80 and len(ws) == 11
     assert np.allclose(np.diff(ws), 0.02)
+
+
+@pytest.mark.parametrize("layout", ["two_rooms", "side_door"])
+def test_observable_fraction_counts_exactly_the_doors_of_the_passable_width(tmp_path, layout):
+    """One value (RobotGeometry.passable_width_m) says which openings count: a 0.66 m door opens the far room to
+    the benchmark's ceiling, a 0.64 m one does not (the old inscribed + margin rule, 0.62 m, counted both)."""
+    from drivers.sim.observable import observable_fraction, passable_clearance_m, reachable_centres
+    from runtime.robot import RobotGeometry
+    clearance = passable_clearance_m(RobotGeometry(), 0.02)
+    assert clearance == pytest.approx(0.33)
+    far = {}
+    for width_m in (0.64, 0.66):
+        scene = DoorScene(layout, width_m, angle_deg=13.0, offset_m=0.017)
+        truth = load_map(scene.write(tmp_path))
+        reach = reachable_centres(truth, clearance)
+        probe = (6.5, 2.1) if layout == "two_rooms" else (4.0, 3.0)
+        far[width_m] = bool(reach[truth.cell_of(*probe)])
+        if width_m == 0.64:
+            old_rule = reachable_centres(truth, RobotGeometry().inscribed_radius_m + 0.02)
+            assert old_rule[truth.cell_of(*probe)]
+            assert observable_fraction(truth, clearance, 4.0) < 0.9
+    assert far == {0.64: False, 0.66: True}

@@ -1,8 +1,9 @@
 """The best coverage any explorer can reach on a map: ``observable_fraction``.
 
 A free cell is observable when some pose the robot can reach from the start sees it within the sensor's range.
-Reachable centres are truth-free cells at least the inflated footprint's radius (inscribed + margin, as the
-planner inflates) from any wall, 8-connected to the start; they are sampled on a ``sample_m`` lattice and from
+Reachable centres are truth-free cells at least ``passable_clearance_m`` from any wall (half of
+``RobotGeometry.passable_width_m``, the one value that also sets the planner's lethal radius: the benchmark's
+ceiling counts exactly the openings the robot is built for), 8-connected to the start; they are sampled on a ``sample_m`` lattice and from
 each sample ``n_rays`` rays are walked (numba) up to the first wall or ``max_range_m``. The sensor's mount offset
 is ignored (a centred lidar), which is what the default robot has.
 """
@@ -15,6 +16,17 @@ import numba
 import numpy as np
 
 from runtime.mapping.mapio import FREE, MapFile
+from runtime.robot import RobotGeometry
+
+
+def passable_clearance_m(robot: RobotGeometry, inflation_margin_m: float) -> float:
+    """The ``clearance_m`` of ``reachable_centres`` for this robot: half its ``passable_width_m`` (inscribed +
+    margin where that is 0). Measured between cell centres, as the distance transform does: a cell centre that
+    far from a wall cell's centre is within half a cell of where a disc of the passable width runs, so an
+    opening exactly ``passable_width_m`` wide to the occupied cells' edges counts as open."""
+    if robot.passable_width_m > 0:
+        return 0.5 * robot.passable_width_m
+    return robot.inscribed_radius_m + inflation_margin_m
 
 
 @numba.njit(cache=True, nogil=True)
@@ -44,7 +56,7 @@ def reachable_centres(truth: MapFile, clearance_m: float) -> np.ndarray:
     """bool (H, W), image rows: cells the robot's centre can reach from the start keeping ``clearance_m``."""
     free = (truth.tri == FREE).astype(np.uint8)
     dist_m = cv2.distanceTransform(free, cv2.DIST_L2, 5) * truth.resolution_m
-    ok = (dist_m >= clearance_m).astype(np.uint8)
+    ok = (dist_m >= clearance_m - 1e-6).astype(np.uint8)     # 33 cells x 0.01 m in float32 is 0.32999998
     _, labels = cv2.connectedComponents(ok, connectivity=8)
     row, col = truth.cell_of(*truth.start[:2])
     if not ok[row, col]:

@@ -13,7 +13,7 @@ from runtime.explore.base import resolve
 from runtime.settings import Settings, settings_from_dict, split
 
 from .closed_loop import LockstepSim, RunResult, RunSpec
-from .observable import observable_fraction
+from .observable import observable_fraction, passable_clearance_m
 from .run_output import write_run
 from .sim_config import SimSensorConfig
 
@@ -88,7 +88,7 @@ def summarize(result: RunResult, mode: str) -> dict:
     ms = np.array([d.ms for d in autonomy.decisions], dtype=np.float64)
     rescues = getattr(autonomy.explorer, "rescues", None)
     dqn_goals = getattr(autonomy.explorer, "dqn_goals", None)
-    clearance = settings.robot.inscribed_radius_m + settings.mapping.inflation_margin_m
+    clearance = passable_clearance_m(settings.robot, settings.mapping.inflation_margin_m)
     model = getattr(autonomy.explorer, "model_path", None)
     return {
         "map": result.spec.map_yaml.stem,
