@@ -119,3 +119,21 @@ def test_corrupt_checkpoint_on_resume_is_refused(tmp_path):
     torch.save({"format": "something-else"}, tmp_path / "latest.pt")
     with pytest.raises(TrainError, match="not a hexplore training checkpoint"):
         Trainer(_opts(tmp_path, resume=True))
+
+
+@pytest.mark.slow          # three fresh interpreters importing torch: ~18 s of CPU
+def test_cli_train_then_export(tmp_path):
+    out = tmp_path / "run"
+    proc = run_cli("train", "--profile", "budget", "--out", str(out), "--maps", str(MAPS), "--steps", "30",
+                   "--demo-steps", "10", "--pretrain-updates", "2", "--eval-every", "0", "--no-progress",
+                   "--no-gru", "--seed", "2", timeout=240)
+    assert proc.returncode == 0, proc.stderr[-800:]
+    assert '"env_steps": 30' in proc.stdout and (out / "latest.pt").exists()
+    line = assert_clean_error(run_cli("train", "--out", str(out), "--maps", str(MAPS), "--steps", "40"))
+    assert "--resume" in line
+    model = tmp_path / "m.onnx"
+    proc = run_cli("export", str(out / "latest.pt"), "--out", str(model))
+    assert proc.returncode == 0 and "onnx.checker ok" in proc.stdout, proc.stderr[-800:]
+    import onnx
+    doc = __import__("json").loads(onnx.load(str(model)).metadata_props[0].value)
+    assert doc["hidden_size"] == 1 and doc["network"]["gru"] is False and doc["training"]["env_steps"] == 30
