@@ -104,6 +104,18 @@ def test_export_parity_checker_and_metadata(tmp_path, gru):
         assert np.abs(h_o - h_t.numpy()).max() <= 1e-5
 
 
+@pytest.mark.parametrize("gru", [True, False])
+def test_runtime_session_loads_the_export(tmp_path, gru):
+    from runtime.policy.config import PolicyConfig
+    from runtime.policy.session import PolicySession
+    result = export_untrained(tmp_path / "m.onnx", layout="polar9", config=NetConfig("small", gru=gru))
+    session = PolicySession(result.path, PolicyConfig(layout="polar9"))
+    q1, h1 = session.run(probe_frames(1)[0])
+    q2, _ = session.run(probe_frames(1)[0])
+    assert q1.shape == (81,) and h1.shape == (1, 128 if gru else 1)
+    assert np.array_equal(q1, q2) is (not gru)          # the GRU carries state between decisions; none without
+
+
 def test_shipped_untrained_model_is_valid():
     path = REPO / "runtime" / "models" / "hexplore_untrained.onnx"
     assert path.exists() and path.stat().st_size < 5_000_000

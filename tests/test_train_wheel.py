@@ -48,21 +48,15 @@ def test_wheel_contains_the_models_and_entry_points(wheel):
 
 DECIDE = r"""
 import json, sys
-from importlib.resources import files
-import numpy as np, onnxruntime as ort
+import numpy as np
 import runtime
-from runtime.policy.actions import action_table
-from runtime.policy.model_meta import META_KEY, check_metadata
-from runtime.policy.observation import ObservationSpec
-model = files("runtime") / "models" / "hexplore_untrained.onnx"
-sess = ort.InferenceSession(str(model), providers=["CPUExecutionProvider"])
-doc = json.loads(sess.get_modelmeta().custom_metadata_map[META_KEY])
-check_metadata(doc, ObservationSpec(), action_table(doc["actions"]["layout"]))
-q, h = sess.run(None, {"frame": np.full((1, 1, 84, 84), 127, np.uint8),
-                       "h_in": np.zeros((1, doc["hidden_size"]), np.float32)})
+from runtime.policy.config import PolicyConfig
+from runtime.policy.session import UNTRAINED_MODEL, PolicySession
+session = PolicySession(UNTRAINED_MODEL, PolicyConfig(layout="rings"))
+q, h = session.run(np.full((84, 84), 127, np.uint8))
 mask = np.zeros(81, bool); mask[[3, 30, 60]] = True
-print(json.dumps({"runtime": runtime.__file__, "action": int(np.argmax(np.where(mask, q[0], -np.inf))),
-                  "torch": "torch" in sys.modules}))
+print(json.dumps({"runtime": runtime.__file__, "model": str(UNTRAINED_MODEL), "hidden": session.hidden_size,
+                  "action": int(np.argmax(np.where(mask, q, -np.inf))), "torch": "torch" in sys.modules}))
 """
 
 
@@ -80,7 +74,8 @@ def test_installed_wheel_runs_one_decision(wheel, tmp_path):
     assert run.returncode == 0, run.stderr[-1500:]
     import json
     result = json.loads(run.stdout.strip().splitlines()[-1])
-    assert result["runtime"].startswith(str(venv)) and result["action"] in (3, 30, 60)
+    assert result["runtime"].startswith(str(venv)) and result["model"].startswith(str(venv))
+    assert result["action"] in (3, 30, 60) and result["hidden"] == 128
     assert result["torch"] is False
     cli = subprocess.run([str(venv / "bin" / "hexplore"), "--help"], capture_output=True, text=True, timeout=120,
                          cwd=tmp_path)
