@@ -112,10 +112,16 @@ def _train(args: argparse.Namespace) -> int:
     opts = TrainOptions(out_dir=args.out, dqn=cfg, net=net, layout=args.layout, maps_dir=args.maps,
                         seed=args.seed, resume=args.resume, eval_maps=args.eval_maps, device=args.device,
                         progress=not args.no_progress)
+    import signal
+
+    def _stop(signum, frame):         # a background run killed with SIGTERM still writes latest.pt
+        raise KeyboardInterrupt
+    signal.signal(signal.SIGTERM, _stop)
     try:
         trainer = Trainer(opts)
         print(f"hexplore train: profile {cfg.profile}, net {net.arch}{'' if net.gru else ' (no GRU)'}, "
-              f"{len(trainer.train_maps)} train / {len(trainer.val_maps)} validation maps, device "
+              f"{len(trainer.train_maps)} train / {len(trainer.val_maps)} validation maps"
+              f"{' (train maps: the folder has no validation split)' if trainer.val_is_train else ''}, device "
               f"{trainer.device}, options {json.dumps(cfg.options())}, from step {trainer.counters['env_steps']}")
         summary = trainer.run()
     except TrainError as exc:

@@ -86,6 +86,7 @@ class Trainer:
         except MapsError as exc:
             raise TrainError(str(exc)) from None
         self.train_maps = splits["train"]
+        self.val_is_train = not splits["validation"]          # a folder without validation maps: evaluate on train
         self.val_maps = (splits["validation"] or splits["train"])[: opts.eval_maps]
         self.env_config = replace(EnvConfig(layout=opts.layout), **opts.env_overrides)
         make_env = make_env or (lambda maps, seed: ExploreEnv(maps, self.env_config, seed=seed))
