@@ -159,6 +159,7 @@ def test_an_explored_goal_is_dropped(model):
     snap = snapshot_from_tri(tri, GridGeometry(RES, -4.0, -4.0, 160, 160), (0.0, 0.0), 0.0)
     result = explorer.step(snap, 1.0, 0.0)
     assert result is not None and result != goal                 # not kept: a new decision (here: Done)
+    assert explorer.last.extra["dropped"] == "explored"
 
 
 def test_done_when_the_rescue_is_done_and_nothing_is_valid(model):

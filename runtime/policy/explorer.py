@@ -49,7 +49,7 @@ from .actions import action_table
 from .model_meta import ModelRefused
 from .observation import ObservationBuilder, ObservationSpec
 from .session import DEFAULT_MODEL, UNTRAINED_MODEL, PolicySession, model_file
-from .validity import LOW_GAIN, REASONS, Validity, action_validity, info_gain
+from .validity import LOW_GAIN, Validity, action_validity, info_gain
 
 DQN, RESCUE = "dqn", "rescue"
 
@@ -130,13 +130,17 @@ class PolicyExplorer:
         if not due:
             return None
         self._last_plan_s = now_s
+        dropped = ""
         if not self._plan_now and self._current is not None:
-            why = self._drop_reason(snapshot)
-            if not why:
+            dropped = self._drop_reason(snapshot)
+            if not dropped:
                 self.last = Considered(stamp_s=now_s, status="keep", extra={"source": self._current.source})
                 return None
         self._plan_now = False
-        return self.decide(snapshot, now_s)
+        result = self.decide(snapshot, now_s)
+        if dropped and self.last is not None:
+            self.last.extra["dropped"] = dropped       # why the previous goal went: "unsafe" | "explored"
+        return result
 
     def report(self, goal: Goal, outcome: str) -> None:
         check_outcome(outcome)
@@ -242,9 +246,6 @@ class PolicyExplorer:
         view = dict(view or {"stamp_s": now_s})
         self.last = Considered(status=f"done:{reason}", **view)
         return self._done
-
-
-REASON_NAMES = REASONS + ("repeat", "rejected")     # what ``last.skipped`` may hold ("" = valid, not taken)
 
 
 def _same_place(a: Goal, b: Goal) -> bool:
