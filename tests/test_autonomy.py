@@ -76,9 +76,10 @@ def touches(tri: np.ndarray, x: float, y: float, yaw: float) -> bool:
     return bool((tri[iy[ok], ix[ok]] == OCCUPIED).any())
 
 
-def run(tri, start: Pose2D, explorer, seconds: float, config: AutonomyConfig = AutonomyConfig(), res=RES):
+def run(tri, start: Pose2D, explorer, seconds: float, config: AutonomyConfig = AutonomyConfig(), res=RES,
+        robot: RobotGeometry | None = None):
     """20 Hz control, 10 Hz map updates, a unicycle behind the real gate. Returns (autonomy, true poses)."""
-    snapshot = snapshot_from_tri(tri, GridGeometry(res, 0.0, 0.0, *tri.shape), (start.x_m, start.y_m), 0.0)
+    snapshot = snapshot_from_tri(tri, GridGeometry(res, 0.0, 0.0, *tri.shape), (start.x_m, start.y_m), 0.0, robot)
     aut = Autonomy(FixedMap(snapshot), explorer, AStarPlanner(), DwaController(), config)
     gate = CommandGate(ROBOT)
     x, y, yaw = start.x_m, start.y_m, start.yaw_rad
@@ -151,7 +152,9 @@ def test_start_overlapping_the_map_in_the_lethal_band_recovers_and_keeps_the_goa
     assert touches(tri, start.x_m, start.y_m, start.yaw_rad)
     pad = -0.04                                               # the ladder level this pose clears (1 cm steps)
     explorer = ScriptedExplorer([(3.0, 2.0)])
-    aut, poses = run(tri, start, explorer, 30.0)
+    # the lethal band of inscribed + margin (0.31 m; passable_width_m = 0): with the default 0.66 m passable
+    # width the planner's lethal radius is 0.295 m and this start is outside it
+    aut, poses = run(tri, start, explorer, 30.0, robot=RobotGeometry(passable_width_m=0.0))
     assert explorer.reports == [((3.0, 2.0), "reached")]
     assert aut.recoveries >= 1 and aut.outcomes == {"reached": 1}
     # never deeper than that level: the padded rectangle's left extent stays off the wall face (x = 0.5)
