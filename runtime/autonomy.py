@@ -218,7 +218,6 @@ class Autonomy:
         self._blocked_cycles = 0
         self._recoveries_in_a_row = 0
         self.recovery.cancel()
-        self.recovery.forget()                   # a new goal: earlier recoveries are no repeats of its own
         self.controller.reset()
         return not self._plan(now)
 

@@ -18,13 +18,8 @@ wall at the bumper from one alongside) plus ``heading_weight_m_per_rad`` times h
 translation earns nothing), plus ``turn_room_bonus_m`` when the robot must still turn a lot (more than
 ``turn_room_rad`` off that heading) and the motion ends where it may rotate in place (the circumscribed circle
 clear): in a doorway it cannot turn in, the way out is to back off to where it can; ties go to the order above
-(backing out the way it came first). Two rules keep a robot nosed into a wall from backing straight out and
-driving straight back in: a motion earns ``turn_away_weight_m_per_rad`` per radian it turns the nose away from
-the nearest obstacle (the side of the body it lies on: a wall at the front left is turned away from by turning
-right, backing or not), and a motion already run from (about) the same pose for the same goal is never chosen
-again (``repeat_xy_m`` / ``repeat_yaw_rad``; ``forget`` clears the list when the goal changes). While it runs, each
-cycle re-checks what is left of the motion from the pose it reached, against the newest map, and stops at the
-first sign of contact.
+(backing out the way it came first). While it runs, each cycle re-checks what is left of the motion from the
+pose it reached, against the newest map, and stops at the first sign of contact.
 
 ``choose`` and ``step`` take the map, the pose and ``now``; nothing here reads a clock.
 """
@@ -61,18 +56,13 @@ class RecoveryConfig:
     turn_room_bonus_m: float = 0.1                   # ... ending where it may spin is worth this clearance
     stop_margin_m: float = 0.05                      # checked this much longer, for the base to stop in
     time_slack: float = 2.0                          # abandoned after slack x its nominal duration
-    turn_away_weight_m_per_rad: float = 0.15         # a radian the nose turns away from the nearest obstacle is
-                                                     # worth this clearance
-    repeat_xy_m: float = 0.10                        # a motion started within this ...
-    repeat_yaw_rad: float = 0.20                     # ... and this of an earlier start of the same motion repeats it
 
     def __post_init__(self) -> None:
         for name in ("speed_mps", "spin_rad", "spin_radps", "time_slack"):
             positive(name, getattr(self, name))
         if not self.distances_m or min(self.distances_m) <= 0 or any(w <= 0 for w in self.arc_radps):
             raise ValueError("distances_m must be non-empty and > 0, arc_radps > 0")
-        if min(self.stop_margin_m, self.heading_weight_m_per_rad, self.turn_room_rad, self.turn_room_bonus_m,
-               self.turn_away_weight_m_per_rad, self.repeat_xy_m, self.repeat_yaw_rad) < 0:
+        if min(self.stop_margin_m, self.heading_weight_m_per_rad, self.turn_room_rad, self.turn_room_bonus_m) < 0:
             raise ValueError("stop_margin_m, heading_weight_m_per_rad and the turn-room values must be >= 0")
 
 
@@ -95,16 +85,6 @@ class Recovery:
         self.controller = controller
         self.config = config
         self.active: RecoveryMotion | None = None
-        self.history: list[RecoveryMotion] = []      # the motions started for the current goal
-
-    def forget(self) -> None:
-        """A new goal: earlier motions no longer count as repeats."""
-        self.history = []
-
-    def _repeats(self, name: str, pose: Pose2D) -> bool:
-        c = self.config
-        return any(m.name == name and math.hypot(m.start.x_m - pose.x_m, m.start.y_m - pose.y_m) <= c.repeat_xy_m
-                   and abs(wrap_angle(m.start.yaw_rad - pose.yaw_rad)) <= c.repeat_yaw_rad for m in self.history)
 
     def candidates(self) -> list[tuple[str, float, float, float]]:
         """(name, v, omega, duration) of every motion, in tie-break order."""
@@ -130,11 +110,8 @@ class Recovery:
         start_d = self.clearance(window, pose.x_m, pose.y_m, pose.yaw_rad)
         start_err = _heading_error(pose.yaw_rad, desired_yaw_rad)
         spin_radius = self.robot.circumscribed_radius_m + max(pad, 0.0)
-        away = _away_sign(window, pose, 0.5 * self.robot.length_m, 0.5 * self.robot.width_m)
         best: tuple[float, int, RecoveryMotion] | None = None
         for order, (name, v, w, duration) in enumerate(self.candidates()):
-            if self._repeats(name, pose):
-                continue
             end = self._clear_end(window, pad, pose, v, w, duration)
             if end is None:
                 continue
@@ -142,15 +119,12 @@ class Recovery:
             end_err = _heading_error(end[2], desired_yaw_rad)
             turn = start_err - end_err
             score = gain + self.config.heading_weight_m_per_rad * turn
-            score += self.config.turn_away_weight_m_per_rad * max(0.0, away * wrap_angle(end[2] - pose.yaw_rad))
             if end_err > self.config.turn_room_rad and window.circle_clear(end[0], end[1], spin_radius):
                 score += self.config.turn_room_bonus_m
             key = (round(score, 3), -order)
             if best is None or key > best[:2]:
                 best = (*key, RecoveryMotion(name, v, w, duration, pose, now, gain, turn))
         self.active = best[2] if best is not None else None
-        if self.active is not None:
-            self.history.append(self.active)
         return self.active
 
     def step(self, snapshot: MapSnapshot, pose: Pose2D, now: float) -> VelocityCommand | None:
@@ -220,28 +194,6 @@ class Recovery:
         else:
             done = abs(wrap_angle(pose.yaw_rad - m.start.yaw_rad)) / abs(m.omega_radps)
         return m.duration_s - done
-
-
-def _away_sign(window: ObstacleWindow, pose: Pose2D, a: float, b: float, within_m: float = 0.8) -> float:
-    """The turn (+1 left, -1 right, 0 none) that swings the body's end nearest the nearest obstacle away from it:
-    an obstacle ahead on the left (or behind on the right) is turned away from by turning right."""
-    res = window.resolution_m
-    iy, ix = np.nonzero(window.occ)
-    if iy.size == 0:
-        return 0.0
-    start, uv = window.point_start, window.point_uv
-    cells = iy * window.occ.shape[1] + ix
-    squares = start[cells + 1] == start[cells]
-    xs = np.concatenate((window.origin_x_m + (ix[squares] + 0.5) * res, window.origin_x_m + uv[:, 0] * res))
-    ys = np.concatenate((window.origin_y_m + (iy[squares] + 0.5) * res, window.origin_y_m + uv[:, 1] * res))
-    dx, dy = xs - pose.x_m, ys - pose.y_m
-    c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
-    u, v = dx * c + dy * s, -dx * s + dy * c                  # in base_link
-    gap = np.hypot(np.maximum(np.abs(u) - a, 0.0), np.maximum(np.abs(v) - b, 0.0))   # to the body's rectangle
-    k = int(np.argmin(gap))
-    if gap[k] > within_m or (abs(u[k]) < 1e-9 and abs(v[k]) < 1e-9):
-        return 0.0
-    return float(-np.sign(u[k] * v[k])) if abs(u[k]) > 1e-9 else 0.0
 
 
 def _heading_error(yaw: float, desired_yaw_rad: float | None) -> float:
