@@ -14,8 +14,11 @@ from runtime.explore.config import (AdapterConfig, ExploreConfig, FrontierConfig
                                     explore_config_from_toml, load_explore_config)
 from runtime.explore.goal_adapter import GoalAdapter
 from runtime.explore.termination import TerminationMonitor
+from runtime.mapping.config import MappingConfig
+from runtime.mapping.inflation import InflationRadii
 from runtime.mapping.snapshot import FREE, OCCUPIED, UNKNOWN
 from runtime.messages import DONE_REASONS, Done, Goal
+from runtime.robot import RobotGeometry
 
 
 def walled_room(h: int = 80, w: int = 120) -> np.ndarray:
@@ -35,8 +38,11 @@ def test_adapter_moves_a_goal_out_of_a_wall_to_the_nearest_safe_cell():
     assert goal is not None
     iy, ix = snap.geometry.cell_of(*goal)
     assert not snap.lethal[iy, ix] and np.isfinite(snap.reach_m[iy, ix])
-    # nearest: the lethal band is 0.31 m either side of the 0.2 m wall, so the snap lands just past it
-    assert 0.40 <= abs(goal[0] - 3.0) <= 0.5 and abs(goal[1] - 2.0) < 0.05
+    # nearest: the lethal band (the planner's lethal radius, 0.295 m with the 0.66 m passable width, measured from
+    # the wall's outer cell centres, 0.075 m off its middle) runs either side of the 0.2 m wall, so the snap lands
+    # on the first cell centre past it
+    lethal_m = InflationRadii.of(RobotGeometry(), MappingConfig().inflation_margin_m, 0.0, 0.05).lethal_m
+    assert 0.075 + lethal_m < abs(goal[0] - 3.0) <= 0.075 + lethal_m + 0.05 and abs(goal[1] - 2.0) < 0.05
 
 
 def test_adapter_rejects_when_nothing_safe_is_within_the_radius():
