@@ -38,6 +38,13 @@ def register(commands) -> None:
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--bench", action="store_true", help="print parameter counts and forward / update times, exit")
 
+    b = commands.command("bench", "env", "training-env steps per second on one core, with a per-part profile",
+                         _bench_env, group_help="benchmarks")
+    b.add_argument("--map", type=Path, metavar="MAP.yaml", help="default: the median dev map (or the demo map)")
+    b.add_argument("--steps", type=int, default=300, metavar="N", help="timed env steps (default 300)")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--json", type=Path, metavar="FILE", help="also write the figures as JSON")
+
     e = commands.top("export", "export a training checkpoint to the ONNX model the runtime loads", _export)
     e.add_argument("checkpoint", type=Path, nargs="?", metavar="CHECKPOINT", help="latest.pt / best.pt")
     e.add_argument("--out", type=Path, metavar="FILE.onnx", help="e.g. runtime/models/NAME.onnx")
@@ -147,4 +154,22 @@ def _export(args: argparse.Namespace) -> int:
     except (TrainError, ExportError) as exc:
         raise CliError(str(exc)) from None
     print(result.line())
+    return 0
+
+
+def _bench_env(args: argparse.Namespace) -> int:
+    if args.steps < 1:
+        raise CliError("--steps must be >= 1")
+    if args.map is not None and not args.map.is_file():
+        raise CliError(f"{args.map}: no such map")
+    from runtime.mapping.mapio import MapFileError
+
+    from .env_bench import bench_env, print_bench
+    try:
+        result = bench_env(args.map, args.steps, args.seed)
+    except MapFileError as exc:
+        raise CliError(str(exc)) from None
+    print_bench(result)
+    if args.json is not None:
+        args.json.write_text(json.dumps(result, indent=1) + "\n")
     return 0

@@ -141,3 +141,18 @@ def test_splits_keep_holdout_and_validation_out_of_training():
     train = {p.stem for p in s["train"]}
     assert not train & holdout and not train & validation
     assert len(s["validation"]) == 30 and len(s["holdout"]) == 60
+
+
+def test_bench_env_prints_steps_per_second_and_the_parts(tmp_path):
+    from conftest import assert_clean_error, run_cli
+    out = tmp_path / "env.json"
+    proc = run_cli("bench", "env", "--map", str(MAP), "--steps", "20", "--json", str(out))
+    assert proc.returncode == 0, proc.stderr[-500:]
+    import json
+    result = json.loads(out.read_text())
+    assert result["steps"] >= 20 and result["steps_per_s"] > 0 and result["map"] == MAP.stem
+    parts = result["ms_per_step"]
+    assert {"follow: map update", "follow: scan2d sensor", "astar", "validity", "observation"} <= set(parts)
+    assert parts["follow (motion, footprint, sensing)"] >= parts["follow: map update"]
+    assert "steps/s" in proc.stdout
+    assert_clean_error(run_cli("bench", "env", "--map", str(tmp_path / "missing.yaml")))
