@@ -65,6 +65,11 @@ def test_aggregate_counts_only_maps_that_allow_the_target():
     (a,) = aggregate(rows)
     assert (a["reached"], a["observable_ok"], a["runs"]) == (1, 2, 3)
     assert a["median_distance_to_target_m"] == 10.0 and a["terminations"] == {"no_frontier": 2, "stuck": 1}
+    assert a["dqn_goal_share"] is None                                   # no DQN goals: not a learned explorer
+    learned = [dict(rows[0], explorer="hybrid", dqn_goals=6, rescues=2), dict(rows[1], explorer="hybrid",
+                                                                            dqn_goals=1, rescues=3)]
+    (h,) = aggregate(learned)
+    assert h["dqn_goal_share"] == 7 / 12                                 # goals from the DQN over all goals
 
 
 def test_bench_explore_rejects_bad_requests(cli, tmp_path):

@@ -100,6 +100,8 @@ def aggregate(rows: list[dict], target: float = 0.95, observable_min: float = 0.
         ends: dict[str, int] = {}
         for r in mine:
             ends[r["termination"]] = ends.get(r["termination"], 0) + 1
+        dqn = sum(int(r.get("dqn_goals") or 0) for r in mine)
+        rescue = sum(int(r.get("rescues") or 0) for r in mine)
         p50 = [r["decision_ms_p50"] for r in mine if r["decision_ms_p50"] is not None]
         p99 = [r["decision_ms_p99"] for r in mine if r["decision_ms_p99"] is not None]
         out.append({
@@ -109,6 +111,7 @@ def aggregate(rows: list[dict], target: float = 0.95, observable_min: float = 0.
             "median_coverage": float(np.median([r["coverage"] for r in mine])),
             "median_decision_ms_p50": float(np.median(p50)) if p50 else None,
             "median_decision_ms_p99": float(np.median(p99)) if p99 else None,
+            "dqn_goal_share": dqn / (dqn + rescue) if dqn else None,   # learned explorers: DQN goals / all goals
             "collisions": int(sum(r["collisions"] for r in mine)),
             "max_false_free": float(max(r["false_free_fraction"] for r in mine)),
             "terminations": ends,
@@ -118,10 +121,11 @@ def aggregate(rows: list[dict], target: float = 0.95, observable_min: float = 0.
 
 def print_aggregate(rows: list[dict], target: float) -> None:
     print(f"\n{'explorer':<14}{'reached':>10}{'median m to target':>20}{'median cov':>12}{'decision ms p50':>17}"
-          f"{'collisions':>12}{'max false-free':>16}  terminations")
+          f"{'collisions':>12}{'max false-free':>16}{'dqn goals':>11}  terminations")
     for a in aggregate(rows, target):
         d = "-" if a["median_distance_to_target_m"] is None else f"{a['median_distance_to_target_m']:.1f}"
         ms = "-" if a["median_decision_ms_p50"] is None else f"{a['median_decision_ms_p50']:.2f}"
         print(f"{a['explorer']:<14}{a['reached']:>4}/{a['observable_ok']:<5}{d:>20}{a['median_coverage']:>12.3f}"
-              f"{ms:>17}{a['collisions']:>12}{a['max_false_free']:>16.4f}  {a['terminations']}")
+              f"{ms:>17}{a['collisions']:>12}{a['max_false_free']:>16.4f}"
+              f"{'-' if a['dqn_goal_share'] is None else format(a['dqn_goal_share'], '.0%'):>11}  {a['terminations']}")
     print(f"(reached: runs at >= {target:.0%} coverage among maps whose observable fraction >= 0.97)")
