@@ -31,6 +31,7 @@ import numpy as np
 from .config import positive
 from .control.controller import DwaController
 from .control.local_path import resample
+from .control.passage import Barrier, PassageConfig, check_path, disc_radius_m, passes_near
 from .control.recovery import Recovery, RecoveryConfig
 from .explore.base import Explorer
 from .mapping.pose_buffer import PoseBuffer
@@ -54,6 +55,7 @@ class AutonomyConfig:
     stall_timeout_s: float = 6.0       # no progress_step_m of progress in this long -> a recovery
     max_decisions_per_update: int = 4  # failed goals are re-decided at once, but only this often per scan
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
+    passage: PassageConfig = field(default_factory=PassageConfig)
 
     def __post_init__(self) -> None:
         for name in ("recheck_period_s", "replan_period_s", "goal_tolerance_m", "progress_timeout_s",
@@ -99,6 +101,9 @@ class Autonomy:
         self._recoveries_in_a_row = 0
         self._stall_since = -math.inf
         self._events: list[Event] = []
+        self.refused_gaps: list[Barrier] = []    # barriers that failed a goal (control/passage.py)
+        self._barrier_seen = 0                   # replans in a row that saw one on the current goal's path
+        self._passage_radius_m = disc_radius_m(controller.robot, config.passage)
 
     # ------------------------------------------------------------------ inputs
     def add_pose(self, pose: Pose2D) -> None:
@@ -149,6 +154,8 @@ class Autonomy:
         ``max_recoveries`` in a row have brought no progress."""
         self._blocked_cycles = 0
         self._stall_since = now
+        if self.path is not None and self._gap_refused(now, self.poses.latest, boxed_in=True):
+            return
         if self._recoveries_in_a_row >= self.config.max_recoveries:
             self._event(now, give_up, f"{why}; no progress after {self._recoveries_in_a_row} recoveries")
             self._finish_goal("failed", now)
@@ -217,6 +224,7 @@ class Autonomy:
         self._stall_since = now
         self._blocked_cycles = 0
         self._recoveries_in_a_row = 0
+        self._barrier_seen = 0
         self.recovery.cancel()
         self.controller.reset()
         return not self._plan(now)
@@ -233,7 +241,7 @@ class Autonomy:
         self._last_plan_s = now
         try:
             self.path = self.planner.plan(self.snapshot, (pose.x_m, pose.y_m), (self.goal.x_m, self.goal.y_m))
-            return True
+            return not self._gap_refused(now, pose)
         except StartOccupied as exc:         # where the robot stands, not where it goes: recover, keep the goal
             self.path = None
             if self.recovery.active is None:
@@ -244,6 +252,31 @@ class Autonomy:
             self._event(now, "plan_failed", f"{type(exc).__name__}: {exc}")
             self._finish_goal("failed", now)
             return False
+
+    def _gap_refused(self, now: float, pose: Pose2D, boxed_in: bool = False) -> bool:
+        """The path just planned goes, near the robot, through a gap the padded footprint cannot pass at any
+        heading (control/passage.py): after ``passage.confirmations`` replans in a row that see it (one, where the
+        path runs through a gap refused before, or DWA is boxed in or stalled: ``boxed_in``), the goal fails at once
+        instead of stalling at the door through the recoveries and the progress timeout. Returns True when it
+        failed the goal."""
+        cfg = self.config.passage
+        if not cfg.enabled or self.path is None:
+            return False
+        barrier = check_path(self.snapshot, self.path.xy_m, pose.x_m, pose.y_m, self._passage_radius_m, cfg,
+                             self.controller.config.unknown_is_obstacle, self.config.goal_tolerance_m)
+        if barrier is None:
+            self._barrier_seen = 0
+            return False
+        self._barrier_seen += 1
+        known = passes_near(self.path.xy_m, self.refused_gaps, cfg.recall_m) is not None
+        if self._barrier_seen < cfg.confirmations and not (known or boxed_in):
+            return False
+        self._event(now, "gap_too_narrow", f"the path {barrier.along_m:.2f} m ahead, at ({barrier.x_m:.2f}, "
+                    f"{barrier.y_m:.2f}), is narrower than the footprint ({2 * self._passage_radius_m:.2f} m)")
+        if not known:
+            self.refused_gaps.append(barrier)
+        self._finish_goal("failed", now)
+        return True
 
     def _finish_goal(self, outcome: str, now: float) -> None:
         if self.goal is None:

@@ -1,0 +1,92 @@
+"""Openings narrower than the body plus twice the footprint padding (0.58 + 2 x 0.02 m) are refused quickly and
+cleanly (control/passage.py and Autonomy._gap_refused).
+
+Before the check, such a door looked open to the planner (its lethal radius is 0.295 m, from
+``passable_width_m`` = 0.66 m) while DWA never let the robot in: the robot stalled at the jamb through its
+recoveries and the progress timeout, goal after goal, until the budget. Closed loop, lock-step, sensor noise on.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from door_scenes import DoorScene
+from drivers.sim.closed_loop import LockstepSim, RunSpec
+from drivers.sim.sim_config import SimSensorConfig
+from runtime.control.footprint import ObstacleWindow
+from runtime.control.passage import Barrier, PassageConfig, disc_radius_m, find_barrier, passes_near
+from runtime.mapping.layers import snapshot_from_tri
+from runtime.mapping.snapshot import FREE, OCCUPIED, GridGeometry
+from runtime.robot import RobotGeometry
+from runtime.settings import Settings
+
+RADIUS_M = disc_radius_m(RobotGeometry(), PassageConfig())
+
+
+def wall_with_door(door_cells: int) -> ObstacleWindow:
+    """A 5 cm grid, a 3-cell wall at x in [2.5, 2.65) with a door of ``door_cells`` cells centred at y = 2.5."""
+    tri = np.full((100, 100), FREE, np.uint8)
+    tri[:, 50:53] = OCCUPIED
+    lo = 50 - door_cells // 2
+    tri[lo:lo + door_cells, 50:53] = FREE
+    snap = snapshot_from_tri(tri, GridGeometry(0.05, 0.0, 0.0, 100, 100), (1.5, 2.5), 0.0)
+    return ObstacleWindow.around(snap, 1.5, 2.5, 2.5)
+
+
+def test_the_disc_is_the_half_width_plus_half_the_padding():
+    assert RADIUS_M == pytest.approx(0.30)
+
+
+def test_a_door_narrower_than_the_disc_is_a_barrier_at_the_door_and_a_wider_one_is_not():
+    straight = np.array([[1.5, 2.5], [4.0, 2.5]])
+    barrier = find_barrier(wall_with_door(12), straight, 1.5, 2.5, RADIUS_M)      # 0.60 m
+    assert barrier is not None and 2.3 < barrier.x_m < 2.7 and barrier.y_m == pytest.approx(2.5)
+    assert find_barrier(wall_with_door(14), straight, 1.5, 2.5, RADIUS_M) is None  # 0.70 m
+
+
+def test_a_path_a_few_cm_off_the_doors_middle_and_a_sharp_turn_into_it_still_pass():
+    window = wall_with_door(14)
+    assert find_barrier(window, np.array([[1.5, 2.45], [4.0, 2.45]]), 1.5, 2.45, RADIUS_M) is None
+    # along the wall, then a 90 degree turn through the door (a pruned A* path's corner)
+    turn = np.array([[2.1, 1.0], [2.1, 2.5], [3.5, 2.5]])
+    assert find_barrier(window, turn, 2.1, 1.0, RADIUS_M, PassageConfig(ahead_m=3.0)) is None
+
+
+def test_a_robot_whose_own_end_is_blocked_gets_no_verdict():
+    # standing 0.2 m from the wall face, off the door: its own disc touches, so the check says nothing
+    window = wall_with_door(12)
+    assert find_barrier(window, np.array([[2.3, 1.0], [2.3, 2.5], [4.0, 2.5]]), 2.3, 1.0, RADIUS_M) is None
+
+
+def test_the_goal_end_within_the_tolerance_is_not_checked():
+    window = wall_with_door(14)
+    to_the_wall = np.array([[1.5, 1.0], [2.3, 1.0]])          # ends 0.2 m off the wall face: the disc touches
+    assert find_barrier(window, to_the_wall, 1.5, 1.0, RADIUS_M) is not None
+    assert find_barrier(window, to_the_wall, 1.5, 1.0, RADIUS_M, stop_short_m=0.35) is None
+
+
+def test_passes_near_finds_a_refused_barrier_on_a_later_path():
+    gaps = [Barrier(2.5, 2.5, 1.0)]
+    assert passes_near(np.array([[1.0, 2.6], [4.0, 2.6]]), gaps, 0.3) == gaps[0]
+    assert passes_near(np.array([[1.0, 1.0], [4.0, 1.0]]), gaps, 0.3) is None
+
+
+@pytest.mark.parametrize("scene", [
+    DoorScene("two_rooms", 0.60, 0.0),
+    DoorScene("two_rooms", 0.62, 10.0, 0.025),
+    DoorScene("side_door", 0.60, 0.0),
+], ids=lambda s: s.name)
+def test_a_door_narrower_than_the_padded_body_is_refused_within_30_s_without_contact(tmp_path, scene):
+    spec = RunSpec(map_yaml=scene.write(tmp_path), explorer="frontier", seed=3, max_sim_s=90.0)
+    result = LockstepSim(spec, Settings(), SimSensorConfig(sensor="scan2d")).run()
+    aut = result.runtime.autonomy
+    events = [e for e in result.runtime.events if e.source == "autonomy"]
+    refusals = [e.stamp_s for e in events if e.kind == "gap_too_narrow"]
+    assert result.collisions == 0
+    assert not any(scene.far_side(x, y) for x, y in result.trajectory[:, 1:3])
+    assert refusals and refusals[0] <= 30.0, [(e.stamp_s, e.kind) for e in events]
+    # cleanly: no recovery, no stall, no back-and-forth at the door before it was refused
+    assert aut.recoveries == 0 and not any(e.kind in ("goal_stalled", "goal_blocked") for e in events)
+    # ... and the explorer moved on: the run ended on its own, long before the budget
+    assert result.termination in ("all_blacklisted", "no_frontier", "coverage") and result.sim_s < 60.0
+    assert aut.refused_gaps and aut.outcomes["failed"] >= 1
