@@ -100,7 +100,8 @@ class LockstepSim:
         channel = f"hexplore-sim-{uuid.uuid4().hex}"
         self.base_bus = can.Bus(interface="virtual", channel=channel)
         runtime_bus = can.Bus(interface="virtual", channel=channel)
-        self.base = SimulatedScoutBase(self.base_bus, SimBaseConfig(slip=spec.slip))
+        self.base = SimulatedScoutBase(self.base_bus, SimBaseConfig(slip=spec.slip,
+                                                                    contact_odometry=sim.world.contact_odometry))
         self.base.set_pose(*self.world.start)
         self.recorder = Recorder(record_dir, spec, settings, sim) if record_dir is not None else None
         if self.recorder is not None:
@@ -189,8 +190,7 @@ class LockstepSim:
         self.base.step(self.spec.tick_s, t)
         if self.world.try_move(t, *self.base.pose):
             return False
-        self.base.set_pose(*self.world.pose)
-        self.base.stop()
+        self.base.refuse_move(*self.world.pose)
         return True
 
     def _sense(self, t: float) -> None:

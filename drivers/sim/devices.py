@@ -116,8 +116,7 @@ class SimDevices:
         self.base.step(dt, t)
         hit = not self.world.try_move(t, *self.base.pose)
         if hit:                                          # the base stops where the world left it
-            self.base.set_pose(*self.world.pose)
-            self.base.stop()
+            self.base.refuse_move(*self.world.pose)
         self.collisions += hit and not self._contact
         self._contact = hit
         self.t = t
@@ -145,7 +144,8 @@ class DevicesProcess:
         self.bus = open_bus(BusConfig(interface="udp_multicast", channel=options.can_group, port=options.can_port))
         self.lidar_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.link = LinkSender(options.link_port) if (sim.sensor == "scan2d" or options.truth_pose) else None
-        base = SimulatedScoutBase(self.bus, SimBaseConfig(slip=options.slip))
+        base = SimulatedScoutBase(self.bus, SimBaseConfig(slip=options.slip,
+                                                          contact_odometry=sim.world.contact_odometry))
         self.devices = SimDevices(self.world, base, sim, np.random.default_rng(options.seed),
                                   options.trajectory_period_s)
         self.keeper: RateKeeper | None = None

@@ -12,7 +12,17 @@ kinematics, and emits 0x211 (10 Hz), 0x221 and 0x311 (50 Hz) like the real base:
   counters that start from a non-zero power-on value; 0x211 carries a rolling count.
 
 The world simulator drives the hooks: ``pose`` / ``set_pose`` (truth, in the base's own frame), ``stop()`` and
-``blocked`` (a collision), ``rc_active``, ``estop``, ``fault_code``, ``power_cycle()``. ``SimBaseThread`` runs one
+``blocked`` (a collision), ``refuse_move()`` (the world refused the last step's move), ``rc_active``, ``estop``,
+``fault_code``, ``power_cycle()``.
+
+Against a wall (``refuse_move``) the body stays where the world left it and the base stops (no ramp). Whether the
+odometers count the wheel turns of the refused step is ``contact_odometry``, a modelling choice, not a fact: a
+real skid steer's wheels may spin on the floor against a wall (the encoders count, the odometry drifts: "count",
+the default, so a contact in a benchmark costs what it would cost on the robot) or stall with the body ("hold":
+the counters go back to their values before the refused step, so odometry stays where the body is; an
+ablation). Either way the 0x221 velocity reads zero after the contact. With "hold", a 0x311 frame that fell due
+inside the refused step (at most one 10 ms tick of motion, sub-mm after the first contact, since the base
+restarts from rest) is followed by one that takes it back. ``SimBaseThread`` runs one
 in real time on its own bus (udp_multicast across processes: ``python -m drivers.sim.scout_base --port P``).
 """
 from __future__ import annotations
@@ -20,6 +30,7 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass
+from typing import Literal
 
 import can
 
@@ -45,6 +56,7 @@ class SimBaseConfig:
     odometer_start_m: tuple[float, float] = (1234.567, 2345.678)   # counters at power-on (not zero)
     battery_voltage_v: float = 25.6
     substep_s: float = 0.005               # integration step inside one step(dt)
+    contact_odometry: Literal["count", "hold"] = "count"   # a refused move's wheel turns: counted or not
 
     def __post_init__(self) -> None:
         for name in ("track_width_m", "max_v_mps", "max_omega_radps", "max_accel_mps2", "max_decel_mps2",
@@ -53,6 +65,8 @@ class SimBaseConfig:
             positive(name, getattr(self, name))
         if not 0.0 <= self.slip < 1.0:
             raise ValueError(f"slip must be in [0, 1) (got {self.slip})")
+        if self.contact_odometry not in ("count", "hold"):
+            raise ValueError(f"contact_odometry must be 'count' or 'hold' (got {self.contact_odometry!r})")
 
 
 def _toward(cur: float, target: float, up: float, down: float, h: float) -> float:
@@ -88,6 +102,8 @@ class SimulatedScoutBase:
         self._timed_out = True
         self._vc = (0.0, 0.0)                  # the base's ramped internal command (v, omega)
         self._odo_m = list(config.odometer_start_m)
+        self._odo_before_step_m = list(self._odo_m)
+        self.contacts = 0                      # refused steps (refuse_move calls)
         self._count = 0
         self._next = {c.SYSTEM_STATE: start_s, c.MOTION_STATE: start_s, c.ODOMETRY: start_s}
         self._periods = ((c.SYSTEM_STATE, config.system_state_period_s), (c.MOTION_STATE, config.motion_state_period_s),
@@ -121,6 +137,20 @@ class SimulatedScoutBase:
         self._vc = (0.0, 0.0)
         self._cmd = (0.0, 0.0)
 
+    def refuse_move(self, x_m: float, y_m: float, yaw_rad: float) -> None:
+        """The world refused the last ``step``'s move (a contact): back to (x, y, yaw), stopped; with
+        ``contact_odometry = "hold"`` the odometers also go back to where they were before that step."""
+        self.set_pose(x_m, y_m, yaw_rad)
+        self.stop()
+        self.contacts += 1
+        if self.config.contact_odometry == "hold":
+            self._odo_m = list(self._odo_before_step_m)
+
+    @property
+    def odometers_m(self) -> tuple[float, float]:
+        """The (left, right) wheel counters as they stand (unrounded)."""
+        return self._odo_m[0], self._odo_m[1]
+
     def power_cycle(self) -> None:
         """Counters back to zero, standby, no command (the host's odometry must survive it)."""
         self.stop()
@@ -132,6 +162,7 @@ class SimulatedScoutBase:
     def step(self, dt_s: float, now: float) -> None:
         """Advance from ``now - dt_s`` to ``now``: take the host's frames, integrate, emit what falls due."""
         t0 = now - dt_s
+        self._odo_before_step_m = list(self._odo_m)
         for _stamp, msg in poll(self.bus, t0):
             self._on_frame(msg, t0)
         n = max(1, math.ceil(dt_s / self.config.substep_s - 1e-9))

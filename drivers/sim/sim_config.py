@@ -18,12 +18,18 @@ __all__ = ["MountConfig", "RangeModel", "Scan2dConfig", "SimSensorConfig", "Vlp1
 
 @dataclass(frozen=True)
 class WorldConfig:
-    """Walls are prisms of this height on a flat floor; the paper's simulated walls are 2 m."""
+    """Walls are prisms of this height on a flat floor; the paper's simulated walls are 2 m. A move into a wall is
+    refused and the base stops; ``contact_odometry`` says whether its odometers count the refused wheel turns
+    ("count": the wheels spin on the floor, as a skid steer's may, and the odometry drifts; "hold": they stall
+    with the body; see drivers/sim/scout_base.py)."""
     wall_height_m: float = 2.0
+    contact_odometry: Literal["count", "hold"] = "count"
 
     def __post_init__(self) -> None:
         if not self.wall_height_m > 0:
             raise ValueError(f"wall_height_m must be > 0 (got {self.wall_height_m})")
+        if self.contact_odometry not in ("count", "hold"):
+            raise ValueError(f"contact_odometry must be 'count' or 'hold' (got {self.contact_odometry!r})")
 
 
 @dataclass(frozen=True)
