@@ -154,8 +154,6 @@ class Autonomy:
         ``max_recoveries`` in a row have brought no progress."""
         self._blocked_cycles = 0
         self._stall_since = now
-        if self.path is not None and self._gap_refused(now, self.poses.latest, boxed_in=True):
-            return
         if self._recoveries_in_a_row >= self.config.max_recoveries:
             self._event(now, give_up, f"{why}; no progress after {self._recoveries_in_a_row} recoveries")
             self._finish_goal("failed", now)
@@ -253,12 +251,12 @@ class Autonomy:
             self._finish_goal("failed", now)
             return False
 
-    def _gap_refused(self, now: float, pose: Pose2D, boxed_in: bool = False) -> bool:
+    def _gap_refused(self, now: float, pose: Pose2D) -> bool:
         """The path just planned goes, near the robot, through a gap the padded footprint cannot pass at any
         heading (control/passage.py): after ``passage.confirmations`` replans in a row that see it (one, where the
-        path runs through a gap refused before, or DWA is boxed in or stalled: ``boxed_in``), the goal fails at once
-        instead of stalling at the door through the recoveries and the progress timeout. Returns True when it
-        failed the goal."""
+        path runs through a gap refused before), the goal fails at once instead of stalling at the door through the
+        recoveries and the progress timeout. Returns True when it failed the goal. (Not on one sighting when DWA
+        is boxed in: a 0.66 m door's noisy points sometimes measure narrow once, and the robot then still passes.)"""
         cfg = self.config.passage
         if not cfg.enabled or self.path is None:
             return False
@@ -269,7 +267,7 @@ class Autonomy:
             return False
         self._barrier_seen += 1
         known = passes_near(self.path.xy_m, self.refused_gaps, cfg.recall_m) is not None
-        if self._barrier_seen < cfg.confirmations and not (known or boxed_in):
+        if self._barrier_seen < cfg.confirmations and not known:
             return False
         self._event(now, "gap_too_narrow", f"the path {barrier.along_m:.2f} m ahead, at ({barrier.x_m:.2f}, "
                     f"{barrier.y_m:.2f}), is narrower than the footprint ({2 * self._passage_radius_m:.2f} m)")
