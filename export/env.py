@@ -33,7 +33,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from drivers.sim.observable import observable_mask
+from drivers.sim.observable import observable_mask, passable_clearance_m
 from drivers.sim.scan2d import SimScan2d
 from drivers.sim.world import World
 from runtime.app import StageTimes
@@ -225,7 +225,7 @@ class ExploreEnv(gym.Env):
         if truth.start is None:
             truth = MapFile(truth.tri, truth.resolution_m, truth.origin, open_start(truth, 0.35),
                             truth.yaml_path, truth.image_path)
-        clearance = self.robot.inscribed_radius_m + self.config.mapping.inflation_margin_m
+        clearance = passable_clearance_m(self.robot, self.config.mapping.inflation_margin_m)   # the benchmark's rule
         visible = observable_mask(truth, clearance, self.config.sensor.range.max_range_m,
                                   sample_m=self.config.observable_sample_m, n_rays=self.config.observable_rays)
         rows, cols = np.nonzero(visible)
