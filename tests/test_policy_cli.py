@@ -69,7 +69,8 @@ def test_hybrid_on_a_junk_model_runs_frontier_only_with_an_event(cli, junk, tmp_
 
 def test_frontier_keeps_its_rescue_count(cli, tmp_path):
     out = tmp_path / "run"
-    proc = cli("sim", "--map", str(DEMO), "--sensor", "scan2d", "--max-sim-s", "8", "--out", str(out))
+    proc = cli("sim", "--map", str(DEMO), "--explorer", "frontier", "--sensor", "scan2d", "--max-sim-s", "8",
+               "--out", str(out))
     assert proc.returncode == 0, proc.stderr[-800:]
     s = json.loads((out / "summary.json").read_text())
     assert s["dqn_goals"] == 0 and s["rescues"] >= 1 and s["model_sha256"] is None

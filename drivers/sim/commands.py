@@ -26,7 +26,7 @@ def register(commands) -> None:
                      _sim)
     _run_arguments(p)
     p.add_argument("--map", type=Path, metavar="MAP.yaml", help="ground-truth map (with a start pose)")
-    p.add_argument("--explorer", default="frontier", help="goal chooser (default: frontier)")
+    p.add_argument("--explorer", default="hybrid", help="goal chooser (default: hybrid, the paper's DQN + rescue)")
     p.add_argument("--record", type=Path, metavar="DIR", help="write lidar.pcap, can.log and meta.json here")
     p.add_argument("--out", type=Path, metavar="DIR", help="write map.png, trajectory.csv, summary.json, ... here")
     sub = p.add_subparsers(dest="sim_command", metavar="[devices]")
@@ -62,7 +62,7 @@ def register(commands) -> None:
     demo = commands.top("demo", "explore the bundled map in the simulator and write the map picture", _demo)
     demo.add_argument("--out", type=Path, default=Path("out/demo"), metavar="DIR")
     demo.add_argument("--sensor", choices=SENSORS, default="packets")
-    demo.add_argument("--explorer", default="frontier")
+    demo.add_argument("--explorer", default="hybrid", help="goal chooser (default: hybrid)")
 
 
 def _run_arguments(p: argparse.ArgumentParser) -> None:
