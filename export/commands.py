@@ -48,7 +48,8 @@ def register(commands) -> None:
     e = commands.top("export", "export a training checkpoint to the ONNX model the runtime loads", _export)
     e.add_argument("checkpoint", type=Path, nargs="?", metavar="CHECKPOINT", help="latest.pt / best.pt")
     e.add_argument("--out", type=Path, metavar="FILE.onnx", help="e.g. runtime/models/NAME.onnx")
-    e.add_argument("--untrained", action="store_true", help="random weights (the shipped placeholder model)")
+    e.add_argument("--untrained", action="store_true",
+                   help="the budget profile's network with random weights (hybrid-untrained's model)")
     e.add_argument("--layout", default="rings", choices=LAYOUTS, help="--untrained: action layout")
     e.add_argument("--seed", type=int, default=0, help="--untrained: weight seed")
 
@@ -146,7 +147,12 @@ def _export(args: argparse.Namespace) -> int:
         raise CliError("export: --out FILE.onnx is required")
     try:
         if args.untrained:
-            result = export_untrained(args.out, layout=args.layout, seed=args.seed)
+            from .dqn import profile
+            from .network import NetConfig
+            budget = profile("budget")            # the shipped model's network, with random weights
+            result = export_untrained(args.out, layout=args.layout, seed=args.seed,
+                                      config=NetConfig(budget.net, gru=True, dropout=budget.dropout,
+                                                       dueling=budget.dueling))
         elif args.checkpoint is None:
             raise CliError("export: give a CHECKPOINT (or --untrained)")
         else:
