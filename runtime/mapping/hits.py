@@ -29,7 +29,7 @@ from ..config import positive
 class HitMemoryConfig:
     """TOML ``[mapping.hits]``."""
     memory_revolutions: int = 20        # 2 s at 10 Hz: covers a jamb while the robot's body passes it
-    keep_radius_m: float = 3.0          # points farther than this from the robot are dropped
+    keep_radius_m: float = 3.0          # returns farther than this from where they were seen are not kept
     median_beams: int = 3               # 1 = raw ranges; 3 = median of each hit and its azimuth neighbours
     median_window_m: float = 0.05       # ... only when the three ranges lie within this of each other
 
@@ -65,9 +65,11 @@ def median_ranges(ranges_m: np.ndarray, hit: np.ndarray, window_m: float) -> np.
     if r.shape[0] < 3:
         return r.copy()
     prev, nxt = np.roll(r, 1), np.roll(r, -1)
-    trio = np.stack((prev, r, nxt))
-    ok = hit & np.roll(hit, 1) & np.roll(hit, -1) & (trio.max(axis=0) - trio.min(axis=0) <= window_m)
-    return np.where(ok, np.median(trio, axis=0), r)
+    lo, hi = np.minimum(prev, nxt), np.maximum(prev, nxt)
+    median = np.maximum(lo, np.minimum(hi, r))             # the median of three, without sorting
+    spread = np.maximum(hi, r) - np.minimum(lo, r)
+    ok = hit & np.roll(hit, 1) & np.roll(hit, -1) & (spread <= window_m)
+    return np.where(ok, median, r)
 
 
 class HitMemory:
@@ -79,6 +81,8 @@ class HitMemory:
         self.hit_offset_m = float(hit_offset_m)
         self._revs: deque[tuple[np.ndarray, np.ndarray, int]] = deque(maxlen=max(config.memory_revolutions, 1))
         self._seq = 0
+        # The kept revolutions stacked once per add (oldest first), so a snapshot's lookup is one distance test.
+        self._xy, self._mark, self._rev = np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64)
 
     def add(self, ox: np.ndarray, oy: np.ndarray, heading: np.ndarray, ranges_m: np.ndarray,
             hit: np.ndarray) -> None:
@@ -86,20 +90,24 @@ class HitMemory:
         if self.config.memory_revolutions == 0:
             return
         r = median_ranges(ranges_m, hit, self.config.median_window_m) if self.config.median_beams == 3 else ranges_m
-        h = np.asarray(hit, dtype=bool)
+        # only returns within keep_radius_m of where they were seen from: a far one is no footprint matter
+        h = np.asarray(hit, dtype=bool) & (np.asarray(r, dtype=np.float64) <= self.config.keep_radius_m)
         c, s = np.cos(heading[h]), np.sin(heading[h])
         rr = np.asarray(r, dtype=np.float64)[h]
         xy = np.column_stack((ox[h] + rr * c, oy[h] + rr * s))
         mark = np.column_stack((ox[h] + (rr + self.hit_offset_m) * c, oy[h] + (rr + self.hit_offset_m) * s))
+        if len(self._revs) == self._revs.maxlen:
+            drop = len(self._revs[0][0])                      # the oldest revolution leaves the stack
+            self._xy, self._mark, self._rev = self._xy[drop:], self._mark[drop:], self._rev[drop:]
         self._revs.append((xy, mark, self._seq))
+        self._xy = np.concatenate((self._xy, xy))
+        self._mark = np.concatenate((self._mark, mark))
+        self._rev = np.concatenate((self._rev, np.full(len(xy), self._seq, np.int64)))
         self._seq += 1
 
     def points(self, x_m: float, y_m: float) -> HitPoints:
-        """The kept points within ``keep_radius_m`` of (x, y)."""
+        """The kept points (each within ``keep_radius_m`` of where it was seen from; the controller's window
+        crops them). No copy: the stacks are replaced, never written, so a snapshot's arrays stay as they were."""
         if not self._revs:
             return HitPoints.empty()
-        xy = np.concatenate([p for p, _, _ in self._revs])
-        mark = np.concatenate([m for _, m, _ in self._revs])
-        rev = np.concatenate([np.full(len(p), k, np.int64) for p, _, k in self._revs])
-        near = np.hypot(xy[:, 0] - x_m, xy[:, 1] - y_m) <= self.config.keep_radius_m
-        return HitPoints(xy[near], mark[near], rev[near])
+        return HitPoints(self._xy, self._mark, self._rev)
