@@ -129,8 +129,8 @@ def info_gain(snapshot: MapSnapshot, goals_xy_m: np.ndarray, config: PolicyConfi
     gx = geo.origin_x_m + (ix + 0.5) * geo.resolution_m
     gy = geo.origin_y_m + (iy + 0.5) * geo.resolution_m
     out = np.zeros(len(gx), np.float64)
-    info_gain_kernel(np.ascontiguousarray(snapshot.tri), geo.origin_x_m, geo.origin_y_m, geo.resolution_m, gx, gy, config.info_rays,
-                     config.info_min_range_m, config.info_range_m, out)
+    info_gain_kernel(np.ascontiguousarray(snapshot.tri), geo.origin_x_m, geo.origin_y_m, geo.resolution_m, gx, gy,
+                     config.info_rays, config.info_min_range_m, config.info_range_m, out)
     return out
 
 
