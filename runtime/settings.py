@@ -19,6 +19,7 @@ from .explore.config import ExploreConfig
 from .mapping.config import MappingConfig
 from .planning.config import PlannerConfig
 from .robot import RobotGeometry
+from .safety import SafetyConfig
 
 
 @dataclass(frozen=True)
@@ -31,6 +32,7 @@ class Settings:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     autonomy: AutonomyConfig = field(default_factory=AutonomyConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
 
 
 def split(data: dict, foreign: tuple[str, ...]) -> tuple[dict, dict]:
