@@ -20,6 +20,7 @@ BUILTIN = (
     "runtime.commands.can",
     "runtime.commands.bench",
     "runtime.commands.bench_can",
+    "runtime.commands.replay",
 )
 
 
