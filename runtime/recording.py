@@ -245,6 +245,8 @@ class RunRecorder:
 
     def _write_batch(self, batch: list[tuple]) -> None:
         for item in batch:
+            if self._stopped:
+                return
             tag = item[0]
             if tag == "L":
                 _, payload, stamp, port = item
@@ -263,6 +265,9 @@ class RunRecorder:
                 self.stats.events += 1
             if fh.bytes >= self.rotate_bytes and tag != "E":
                 self._rotate("lidar" if tag == "L" else "can")
+                self._enforce_cap()
+        if self._stopped:
+            return
         for fh in (*self._files.values(), self._events_fh):
             if fh is not None:
                 fh.flush()
