@@ -9,7 +9,7 @@ import argparse
 import json
 from pathlib import Path
 
-from runtime.cli import CliError
+from runtime.cli import CliError, json_dumps, non_negative_int, positive_int, seed
 
 PROFILE_NAMES = ("paper", "budget")
 LAYOUTS = ("rings", "grid9x9", "polar9")
@@ -20,20 +20,20 @@ def register(commands) -> None:
     t.add_argument("--profile", default="budget", help="paper | budget (default budget)")
     t.add_argument("--out", type=Path, metavar="DIR", help="run folder: checkpoints, logs, curves")
     t.add_argument("--resume", action="store_true", help="continue the run in --out from latest.pt")
-    t.add_argument("--steps", type=int, metavar="N", help="total env steps (default: the profile's)")
+    t.add_argument("--steps", type=positive_int, metavar="N", help="total env steps (default: the profile's)")
     t.add_argument("--layout", default="rings", choices=LAYOUTS, help="action layout (default rings)")
     t.add_argument("--net", choices=("small", "nature"), help="network size (default: the profile's)")
     t.add_argument("--no-gru", action="store_true", help="the ablation: no recurrent layer")
     t.add_argument("--dueling", choices=("on", "off"), help="override the profile's dueling head")
-    t.add_argument("--n-step", type=int, metavar="N", help="override the profile's n-step returns")
+    t.add_argument("--n-step", type=positive_int, metavar="N", help="override the profile's n-step returns")
     t.add_argument("--prioritized", action="store_true", help="prioritized replay (proportional)")
     t.add_argument("--no-demos", action="store_true", help="no DQfD demonstrations")
-    t.add_argument("--demo-steps", type=int, metavar="N", help="override the profile's demonstration env steps")
-    t.add_argument("--pretrain-updates", type=int, metavar="N", help="override the profile's demo pre-training")
+    t.add_argument("--demo-steps", type=non_negative_int, metavar="N", help="override the profile's demonstration env steps")
+    t.add_argument("--pretrain-updates", type=non_negative_int, metavar="N", help="override the profile's demo pre-training")
     t.add_argument("--maps", type=Path, metavar="DIR", help="maps folder (default ../shared/maps)")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--eval-every", type=int, metavar="N", help="env steps between validation runs (0: never)")
-    t.add_argument("--eval-maps", type=int, default=30, metavar="N", help="validation maps per evaluation")
+    t.add_argument("--seed", type=seed, default=0)
+    t.add_argument("--eval-every", type=non_negative_int, metavar="N", help="env steps between validation runs (0: never)")
+    t.add_argument("--eval-maps", type=positive_int, default=30, metavar="N", help="validation maps per evaluation")
     t.add_argument("--device", default="auto", help="auto (cuda when present) | cpu | cuda")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--bench", action="store_true", help="print parameter counts and forward / update times, exit")
@@ -41,8 +41,8 @@ def register(commands) -> None:
     b = commands.command("bench", "env", "training-env steps per second on one core, with a per-part profile",
                          _bench_env, group_help="benchmarks")
     b.add_argument("--map", type=Path, metavar="MAP.yaml", help="default: the median dev map (or the demo map)")
-    b.add_argument("--steps", type=int, default=300, metavar="N", help="timed env steps (default 300)")
-    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--steps", type=positive_int, default=300, metavar="N", help="timed env steps (default 300)")
+    b.add_argument("--seed", type=seed, default=0)
     b.add_argument("--json", type=Path, metavar="FILE", help="also write the figures as JSON")
 
     e = commands.top("export", "export a training checkpoint to the ONNX model the runtime loads", _export)
@@ -51,7 +51,7 @@ def register(commands) -> None:
     e.add_argument("--untrained", action="store_true",
                    help="the budget profile's network with random weights (hybrid-untrained's model)")
     e.add_argument("--layout", default="rings", choices=LAYOUTS, help="--untrained: action layout")
-    e.add_argument("--seed", type=int, default=0, help="--untrained: weight seed")
+    e.add_argument("--seed", type=seed, default=0, help="--untrained: weight seed")
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -82,7 +82,7 @@ def _train(args: argparse.Namespace) -> int:
                     path = Path(tmp) / f"{arch}_{gru}.onnx"
                     export_untrained(path, config=net_cfg)
                     r.update(onnx_latency_ms(path), onnx_mb=path.stat().st_size / 1e6)
-                    print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()}))
+                    print(json_dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()}))
         return 0
     if args.out is None:
         raise CliError("train: --out DIR is required")
@@ -134,7 +134,7 @@ def _train(args: argparse.Namespace) -> int:
         summary = trainer.run()
     except TrainError as exc:
         raise CliError(str(exc)) from None
-    print(json.dumps({"out": str(args.out), **summary}, default=str))
+    print(json_dumps({"out": str(args.out), **summary}, default=str))
     return 0
 
 
@@ -177,5 +177,5 @@ def _bench_env(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     print_bench(result)
     if args.json is not None:
-        args.json.write_text(json.dumps(result, indent=1) + "\n")
+        args.json.write_text(json_dumps(result, indent=1) + "\n")
     return 0

@@ -125,7 +125,10 @@ def read_toml(path: str | Path) -> dict:
     except FileNotFoundError:
         raise ConfigError(f"{p}: no such config file") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+        raise ConfigError(f"{p}: not valid TOML ({' '.join(str(exc).split())})") from None
+    except UnicodeDecodeError as exc:             # tomllib decodes the whole file first
+        raise ConfigError(f"{p}: not valid TOML (not UTF-8 text: byte 0x{exc.object[exc.start]:02x} at offset "
+                          f"{exc.start})") from None
     except OSError as exc:
         raise ConfigError(f"{p}: cannot read ({exc.strerror})") from None
 

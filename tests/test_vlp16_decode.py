@@ -138,7 +138,7 @@ def test_bad_packets_are_counted_not_raised(backend):
     az = steady_azimuths(500)
     good = encode_data_packet(az, good_dist)
     bad_flag = encode_data_packet(az, good_dist, flags=[0xEEFF] * 5 + [0xDDFF] + [0xEEFF] * 6)
-    bad_az = encode_data_packet(np.r_[az[:11], 36000], good_dist)
+    bad_az = encode_data_packet(np.r_[az[:11], 36001], good_dist)     # (36000 is 0.00 deg, not a bad azimuth)
     batch = [good, good[:-1], encode_data_packet(az, good_dist, return_mode=0x40),
              encode_data_packet(az, good_dist, product=0x99), encode_data_packet(az, good_dist, toh_us=pk.HOUR_US),
              bad_flag, bad_az, encode_data_packet(az, good_dist, flags=[0] * 12), b""]

@@ -1,15 +1,20 @@
 """CAN logs: read candump ``.log`` (tolerant, line by line), ``.asc`` and ``.blf`` through python-can's readers;
 record through python-can's writers (direction kept: candump ``R``/``T``); replay a log onto a bus.
 
-A malformed candump line is reported (``LogProblem``) and skipped, never raised: the reader restarts python-can's
-``CanutilsLogReader`` after it. A file that cannot be read at all raises ``LogError`` with a one-line message.
+A ``.log`` holds ``candump -L`` lines (``(1765600000.020000) can0 211#0000010000000001``, parsed by python-can's
+``CanutilsLogReader``) or candump's default output (``  can0  211   [8]  00 00 01 00 00 00 00 01``, optionally with
+``-t`` stamps and ``-x`` flags; python-can has no reader for it), mixed freely. A malformed line, or one that is not
+UTF-8 text, is reported (``LogProblem``, with its 1-based line number in the file) and skipped, never raised: it
+costs that line only. A file that cannot be read at all raises ``LogError`` with a one-line message.
 """
 from __future__ import annotations
 
 import copy
 import gzip
 import io
+import re
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 from typing import Iterable, Iterator, Literal, Union
 
@@ -31,27 +36,6 @@ class LogProblem:
 
 
 LogItem = Union[can.Message, LogProblem]
-
-
-class _Lines(io.TextIOBase):
-    """A text stream over an iterator of lines that remembers the current line number."""
-
-    def __init__(self, fh) -> None:
-        self._fh = fh
-        self.number = 0
-        self.current = ""
-
-    def __iter__(self):
-        return self
-
-    def __next__(self) -> str:
-        line = next(self._fh)
-        self.number += 1
-        self.current = line
-        return line
-
-    def readable(self) -> bool:
-        return True
 
 
 def _suffix(path: Path) -> str:
@@ -76,32 +60,149 @@ def read_log(path: str | Path) -> Iterator[LogItem]:
     raise LogError(f"{p}: unsupported log format {kind or '(no suffix)'!r} (use .log, .asc or .blf)")
 
 
-def _open_text(p: Path, kind: str):
+def _open_binary(p: Path, kind: str):
     try:
-        return gzip.open(p, "rt", encoding="utf-8") if kind == ".log.gz" else p.open("r", encoding="utf-8")
+        return gzip.open(p, "rb") if kind == ".log.gz" else p.open("rb")
     except OSError as exc:
         raise LogError(f"{p}: cannot open ({exc.strerror or exc})") from None
 
 
+BINARY_PROBE = 4096            # most lines in this much not UTF-8 text: a binary file, refused as a whole
+
+# candump -L / -l (python-can's CanutilsLogReader parses it): ``(1765600000.020000) can0 211#0000010000000001 R``
+_LOG_LINE = re.compile(r"^\([^)]*\)\s+\S+\s+[0-9A-Fa-f]+#")
+# candump's default output (no -L), with optional -t stamp and -x flags:
+# ``(1765600000.020000)  can0  RX - -  211   [8]  00 00 01 00 00 00 00 01   '........'``
+_PLAIN_LINE = re.compile(r"^(?:\((?P<ts>[^)]*)\)\s+)?(?P<chan>\S+)\s+(?:(?P<dir>RX|TX)\s+\S\s+\S\s+)?"
+                         r"(?P<id>[0-9A-Fa-f]{1,8})\s+\[(?P<len>\d{1,2})\]\s*(?P<rest>.*)$")
+_HEX_BYTE = re.compile(r"^[0-9A-Fa-f]{2}$")
+CAN_ERR_FLAG = 0x20000000
+
+
 def _read_candump(p: Path, kind: str) -> Iterator[LogItem]:
-    fh = _open_text(p, kind)
-    lines = _Lines(fh)
+    """Line by line (numbers are 1-based lines of the file, ``\\n``-separated): ``candump -L`` lines through
+    python-can, plain ``candump`` lines through ``parse_plain_line``; any other line, one that is not UTF-8 text
+    included, is a ``LogProblem`` and costs that line only."""
+    fh = _open_binary(p, kind)
     try:
+        try:
+            head = fh.peek(BINARY_PROBE)[:BINARY_PROBE] if hasattr(fh, "peek") else b""
+        except (OSError, EOFError) as exc:
+            raise LogError(f"{p}: cannot read ({exc})") from None
+        binary_at = _binary_line(head)
+        if binary_at:
+            raise LogError(f"{p}: not a text candump log (binary data at line {binary_at})")
+        number = 0
         while True:
-            reader = can.CanutilsLogReader(lines)
             try:
-                for msg in reader:
-                    yield msg
-                return
-            except UnicodeDecodeError:          # (a ValueError too: catch it first)
-                raise LogError(f"{p}: not a text candump log (binary data at line {lines.number + 1})") from None
-            except (ValueError, IndexError, TypeError) as exc:   # python-can's parse of one bad line
-                text = lines.current.strip()
-                yield LogProblem(lines.number, text[:80], f"not a candump -l line ({type(exc).__name__})")
+                raw = fh.readline()
             except (OSError, EOFError) as exc:
-                raise LogError(f"{p}: cannot read ({exc})") from None
+                raise LogError(f"{p}: cannot read after line {number} ({exc})") from None
+            if not raw:
+                return
+            number += 1
+            item = parse_line(raw, number)
+            if item is not None:
+                yield item
     finally:
         fh.close()
+
+
+def _binary_line(head: bytes) -> int:
+    """The first line that is not UTF-8 text when most of ``head``'s lines are not (a binary file), else 0."""
+    lines = head.split(b"\n")
+    if len(head) >= BINARY_PROBE and len(lines) > 1:
+        lines = lines[:-1]                    # cut at the probe's end: maybe mid-character
+    bad = []
+    for number, line in enumerate(lines, 1):
+        try:
+            line.decode("utf-8")
+        except UnicodeDecodeError:
+            bad.append(number)
+    return bad[0] if bad and 2 * len(bad) > len(lines) else 0
+
+
+def parse_line(raw: bytes | str, number: int = 0) -> LogItem | None:
+    """One candump line (either format) as a frame, a ``LogProblem``, or None for a blank line."""
+    if isinstance(raw, bytes):
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError:
+            return LogProblem(number, _shown(raw.decode("utf-8", "replace").strip()), "not UTF-8 text")
+    else:
+        text = raw
+    text = text.strip()
+    if not text:
+        return None
+    try:
+        if _LOG_LINE.match(text):
+            return _parse_log_line(text)
+        msg = parse_plain_line(text)
+        if msg is not None:
+            return msg
+    except (ValueError, IndexError, TypeError, OverflowError) as exc:
+        return LogProblem(number, _shown(text), f"not a candump line ({exc or type(exc).__name__})")
+    return LogProblem(number, _shown(text), "not a candump line")
+
+
+def _parse_log_line(text: str) -> can.Message:
+    frame = text.split()[2]
+    data = frame.split("#", 1)[1].lstrip("#")
+    if data[:1] in ("R", "r"):
+        data = ""
+    elif frame.count("##") == 1:
+        data = data[1:]                          # CAN FD: the flags nibble
+    if len(data) % 2:
+        raise ValueError(f"odd number of hex digits in {frame!r}")
+    msg = next(iter(can.CanutilsLogReader(io.StringIO(text + "\n"))), None)
+    if msg is None:
+        raise ValueError("empty frame")
+    if len(msg.data) > (64 if msg.is_fd else 8):
+        raise ValueError(f"{len(msg.data)} data bytes is more than {64 if msg.is_fd else 8}")
+    return msg
+
+
+def _shown(text: str) -> str:
+    """A line as a problem quotes it: at most 80 characters, control characters as ``?``."""
+    return "".join(c if c.isprintable() else "?" for c in text[:80])
+
+
+def parse_plain_line(text: str) -> can.Message | None:
+    """A line of candump's default output (``  can0  211   [8]  00 00 01 00 00 00 00 01``; ``-t`` stamps,
+    ``-x`` direction flags, ``-a`` ASCII, ``remote request`` and CAN FD ``[12]`` lengths too), or None when the
+    line is not in that format. Without a ``-t`` stamp the frame's timestamp is 0."""
+    m = _PLAIN_LINE.match(text)
+    if m is None:
+        return None
+    can_id = int(m["id"], 16)
+    n = int(m["len"])
+    tokens = m["rest"].split()
+    remote = tokens[:2] == ["remote", "request"]
+    if remote:
+        data = b""
+    else:
+        if len(tokens) < n or not all(_HEX_BYTE.match(t) for t in tokens[:n]):
+            raise ValueError(f"expected {n} data bytes")
+        if len(tokens) > n and not (tokens[n].startswith("'") or tokens[n] == "ERRORFRAME"):
+            raise ValueError(f"more than {n} data bytes")
+        data = bytes(int(t, 16) for t in tokens[:n])
+    fd = len(m["len"]) == 2                                      # candump prints an FD length as [%02d]
+    if n > (64 if fd else 8):
+        raise ValueError(f"length {n} is more than {64 if fd else 8} bytes")
+    if can_id & CAN_ERR_FLAG:
+        return can.Message(timestamp=_plain_stamp(m["ts"]), is_error_frame=True, channel=m["chan"])
+    return can.Message(timestamp=_plain_stamp(m["ts"]), arbitration_id=can_id & 0x1FFFFFFF,
+                       is_extended_id=len(m["id"]) > 3, is_remote_frame=remote, is_fd=fd,
+                       is_rx=m["dir"] != "TX", dlc=n, data=None if remote else data, channel=m["chan"])
+
+
+def _plain_stamp(ts: str | None) -> float:
+    if ts is None:
+        return 0.0
+    try:
+        return float(ts)                                         # -t a / -t d / -t z
+    except ValueError:
+        return datetime.strptime(ts.strip(), "%Y-%m-%d %H:%M:%S.%f").timestamp()     # -t A (local time)
 
 
 def _read_with_python_can(p: Path) -> Iterator[LogItem]:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import os
 import signal
@@ -31,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.scout.bus import open_bus
+from drivers.scout.bus import BUS_ERRORS, open_bus
 from drivers.scout.config import DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT, BusConfig
 from runtime.clock import RateKeeper, ScaledClock
 from runtime.config import ConfigError, from_dict, read_toml
@@ -272,26 +273,29 @@ def load_devices_config(path: Path | None, sensor: str | None) -> tuple[SimSenso
 
 # ---------------------------------------------------------------------------------------------------- the CLI
 def add_devices_arguments(p: argparse.ArgumentParser) -> None:
-    """``hexplore sim devices``'s options (the lead's ``commands.py`` mounts them)."""
+    """``hexplore sim devices``'s options (``commands.py`` mounts them). Non-numbers, NaN and inf are refused by
+    argparse (exit 2); ranges and ports by ``DevicesOptions`` (one line, exit 1)."""
+    from runtime.cli import finite_float
+    from runtime.cli import seed as seed_type
     p.add_argument("--map", type=Path, required=True, metavar="MAP.yaml", help="ground-truth map with a start pose")
     p.add_argument("--lidar-port", type=int, default=2368, metavar="P", help="VLP-16 packets to 127.0.0.1:P")
     p.add_argument("--link-port", type=int, default=2370, metavar="P",
                    help="scan2d scans (and --truth-pose poses) to 127.0.0.1:P")
     p.add_argument("--can-group", default=DEFAULT_UDP_GROUP, help="udp_multicast CAN group (hop_limit 0)")
     p.add_argument("--can-port", type=int, default=DEFAULT_UDP_PORT, metavar="Q", help="udp_multicast CAN port")
-    p.add_argument("--speed", type=float, default=1.0, metavar="N", help="sim seconds per wall second")
+    p.add_argument("--speed", type=finite_float, default=1.0, metavar="N", help="sim seconds per wall second")
     p.add_argument("--sensor", choices=("packets", "scan2d"), default=None, help="default: the config's, packets")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--slip", type=float, default=0.0, help="wheel scrub of the simulated base (0 = none)")
+    p.add_argument("--seed", type=seed_type, default=0, help="noise seed, 0 .. 2^32-1 (default 0)")
+    p.add_argument("--slip", type=finite_float, default=0.0, help="wheel scrub of the simulated base (0 = none)")
     p.add_argument("--config", type=Path, metavar="FILE", help="TOML or JSON with [sim] and [robot] tables")
     p.add_argument("--truth-out", type=Path, metavar="FILE", help="write the truth file here when stopped")
     p.add_argument("--stop-file", type=Path, metavar="FILE", help="stop when this file appears")
     p.add_argument("--truth-pose", action="store_true", help="also send the true pose on the link")
     p.add_argument("--wait-start", action="store_true",
                    help="after 'ready', read the sim epoch (CLOCK_MONOTONIC s or 'now') from stdin; stop at EOF")
-    p.add_argument("--tick-s", type=float, default=0.01, help="sim seconds per device step")
-    p.add_argument("--trajectory-hz", type=float, default=20.0, help="truth samples per sim second (>= 10)")
-    p.add_argument("--max-sim-s", type=float, default=None, metavar="S", help="stop at this sim time")
+    p.add_argument("--tick-s", type=finite_float, default=0.01, help="sim seconds per device step")
+    p.add_argument("--trajectory-hz", type=finite_float, default=20.0, help="truth samples per sim second (>= 10)")
+    p.add_argument("--max-sim-s", type=finite_float, default=None, metavar="S", help="stop at this sim time")
 
 
 def run_devices(args: argparse.Namespace) -> int:
@@ -306,13 +310,28 @@ def run_devices(args: argparse.Namespace) -> int:
             can_port=args.can_port, speed=args.speed, seed=args.seed, slip=args.slip, tick_s=args.tick_s,
             trajectory_period_s=1.0 / args.trajectory_hz, truth_pose=args.truth_pose, max_sim_s=args.max_sim_s)
         sim, robot = load_devices_config(args.config, args.sensor)
+        _check_start(args.map)
         process = DevicesProcess(options, sim, robot)
     except (ValueError, MapFileError) as exc:        # ConfigError is a ValueError
         raise CliError(" ".join(str(exc).split())) from None
+    except BUS_ERRORS as exc:                        # a socket that cannot be opened: the port, the group
+        # the half-built bus would say "not properly shut down" when collected: a second line, and no news
+        logging.getLogger("can").setLevel(logging.CRITICAL)
+        raise CliError(f"cannot open the devices' sockets (lidar to 127.0.0.1:{args.lidar_port}, CAN "
+                       f"{args.can_group}:{args.can_port}): {getattr(exc, 'strerror', None) or exc}") from None
     try:
         return _serve(process, args)
     finally:
         process.close()
+
+
+def _check_start(map_yaml: Path) -> None:
+    """The map's start pose must lie inside the map, on a free cell (runtime.mapping.mapio.check_start)."""
+    from runtime.mapping.mapio import check_start, load_map
+    m = load_map(map_yaml)
+    if m.start is None:
+        raise ValueError(f"{map_yaml}: no start pose (add 'start: [x, y, theta]' to the YAML)")
+    check_start(m, map_yaml)
 
 
 def _serve(process: DevicesProcess, args: argparse.Namespace) -> int:

@@ -2,7 +2,8 @@
 standing on a flat floor at z = 0, and the robot's true pose in ``map``.
 
 Every cell that is not free in the truth (occupied, and unknown, which in our maps means "outside the building")
-is wall. The robot's footprint is the exact rectangle of ``runtime.robot.RobotGeometry``; a move whose footprint
+is wall, and so is the map's outermost ring of cells: neither the robot nor a ray leaves the map, whatever its
+border holds. The robot's footprint is the exact rectangle of ``runtime.robot.RobotGeometry``; a move whose footprint
 would overlap a wall cell is refused and recorded as a collision (the base stops where it was).
 """
 from __future__ import annotations
@@ -85,13 +86,18 @@ class World:
         self.wall_height_m = float(wall_height_m)
         self.robot = robot or RobotGeometry()
         # Internal grids are array[iy, ix] with iy growing with y: flip the image rows.
-        blocked = np.flipud(truth.tri != FREE)
+        blocked = border_walled(np.flipud(truth.tri != FREE))
         self.grid = GridFrame(truth.resolution_m, truth.origin[0], truth.origin[1])
         self.caster = Raycaster(blocked, self.grid)
         start = start if start is not None else truth.start
         if start is None:
             raise MapFileError(f"{truth.yaml_path}: no start pose (add 'start: [x, y, theta]' to the YAML)")
         self.start = tuple(float(v) for v in start)
+        if not all(math.isfinite(v) for v in self.start):
+            raise MapFileError(f"{truth.yaml_path}: the start pose {self.start} is not finite")
+        if not self.free_at(self.start[0], self.start[1]):
+            raise MapFileError(f"{truth.yaml_path}: the start ({self.start[0]:g}, {self.start[1]:g}) lies outside "
+                               "the map's free cells (outside the map, in a wall, or on its edge)")
         if self.collides(*self.start):
             raise MapFileError(f"{truth.yaml_path}: the robot's footprint at the start pose {self.start} overlaps a "
                                "wall")
@@ -175,6 +181,16 @@ class World:
         self.pose = (float(x_m), float(y_m), math.remainder(float(yaw_rad), 2.0 * math.pi))
         self.history.append(t_s, self.pose)
         return True
+
+
+def border_walled(blocked: np.ndarray) -> np.ndarray:
+    """A copy of ``blocked`` whose outermost rows and columns are walls: a map whose border holds free cells
+    would otherwise let rays (and, but for ``collides``' bounds check, the robot) leave it."""
+    out = np.array(blocked, dtype=np.bool_, copy=True)
+    if out.size:
+        out[0, :] = out[-1, :] = True
+        out[:, 0] = out[:, -1] = True
+    return out
 
 
 @numba.njit(cache=True, nogil=True)

@@ -82,6 +82,13 @@ def _cell_tables(dual: bool) -> _CellTables:
         offset_s=timing32[row, slot].astype(np.float64), block_t_s=timing32[rows, 0])
 
 
+def _block_azimuths(raw: np.ndarray) -> np.ndarray:
+    """(P, 12) block azimuths, 36000 (360.00 deg, which real sensors emit at the wrap) read as 0: as the numba
+    loop reads them. Larger values are bad blocks, refused by ``_usable_blocks``."""
+    azimuth = raw["blocks"]["azimuth"]
+    return np.where(azimuth == pk.AZIMUTH_UNITS, np.uint16(0), azimuth)
+
+
 def _kernel_tuple(t: _CellTables) -> tuple:
     """The tables in the order the numba loop indexes them."""
     return (t.laser, t.ring, t.cos_elev, t.sin_elev, t.vert_offset, t.dt_s, t.offset_s, t.block_t_s)
@@ -237,7 +244,7 @@ class Vlp16Decoder:
         """(P, 12) blocks with a good flag and azimuth; in dual mode both blocks of a pair must be good."""
         blocks = raw["blocks"]
         flag_ok = blocks["flag"] == pk.BLOCK_FLAG
-        ok = flag_ok & (blocks["azimuth"] < pk.AZIMUTH_UNITS)
+        ok = flag_ok & (blocks["azimuth"] <= pk.AZIMUTH_UNITS)      # 36000 is 0.00 deg (see _block_azimuths)
         self.stats["block_bad_flag"] += int((~flag_ok).sum())
         self.stats["block_bad_azimuth"] += int((flag_ok & ~ok).sum())
         dual = raw["return_mode"] == pk.RETURN_DUAL
@@ -297,7 +304,7 @@ class Vlp16Decoder:
         idx = np.flatnonzero(reason == _REASON_KEEP)
         self.stats["points_out"] += len(idx)
         p, cell = idx // _CELLS, idx % _CELLS
-        azimuth = raw["blocks"]["azimuth"]
+        azimuth = _block_azimuths(raw)
         rate = self._rates(azimuth, usable, t)
         block_az = azimuth.astype(np.float32).ravel()[p * pk.BLOCKS_PER_PACKET + t.block[cell]]
         # velodyne_decoder: lround(block_azimuth + rate * dt + 36000); kept unwrapped to index the 2-turn tables

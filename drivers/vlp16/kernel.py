@@ -1,7 +1,8 @@
 """The numba decode loop: one pass over a batch of raw packets, same rules and same float32 arithmetic as the
 numpy path in ``decode.py`` (a test holds the two equal on random and mutated packets).
 
-numba does not check array bounds, so every index here comes from a value validated first (azimuth < 36000, block
+numba does not check array bounds, so every index here comes from a value validated first (azimuth <= 36000, where
+36000, which real sensors emit at the wrap, is 0.00 deg; block
 and slot counts fixed, distance indexing a 65536-entry table). Written for speed: the numpy path spends most of its
 time in per-call overhead of ~30 array operations, which dominates at the live batch size (one revolution).
 """
@@ -93,6 +94,8 @@ def decode_packets(buf, known_product, expected_product, keep_range, single, dua
             o = b * 100
             flag_ok = buf[p, o] == 0xFF and buf[p, o + 1] == 0xEE
             az[b] = _u16(buf, p, o + 2)
+            if az[b] == _UNITS:         # 360.00 deg, as real sensors emit it at the wrap: 0.00 deg
+                az[b] = 0
             ok[b] = flag_ok and az[b] < _UNITS
             if not flag_ok:
                 counts[BAD_FLAG] += 1

@@ -1,9 +1,7 @@
 """`hexplore bench ...` commands that live in the runtime (the simulator adds its own through its entry point)."""
 from __future__ import annotations
 
-import json
-
-from ..cli import CliError
+from ..cli import CliError, json_dumps, positive_int
 
 
 def register(commands) -> None:
@@ -11,8 +9,9 @@ def register(commands) -> None:
     p = commands.command("bench", "lidar", "VLP-16 decode throughput, ours vs velodyne-decoder, same run",
                          _lidar, group_help="benchmarks (print numbers)")
     p.add_argument("capture", nargs="?", metavar="CAPTURE", help="pcap/pcapng (default: the bundled fixture)")
-    p.add_argument("--batch", type=int, help="packets per decode call at the live size (default: one revolution)")
-    p.add_argument("--repeats", type=int, default=30, help="timed passes per decoder (default 30)")
+    p.add_argument("--batch", type=positive_int,
+                   help="packets per decode call at the live size (default: one revolution)")
+    p.add_argument("--repeats", type=positive_int, default=30, help="timed passes per decoder (default 30)")
     p.add_argument("--json", action="store_true", help="print the numbers as JSON")
 
 
@@ -33,5 +32,5 @@ def _lidar(args) -> int:
         raise CliError(f"{path}: no such file") from None
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    print(json.dumps(result, indent=2) if args.json else format_report(result))
+    print(json_dumps(result, indent=2) if args.json else format_report(result))
     return 0

@@ -7,19 +7,19 @@ that shows what the transport alone costs, under the same load. Bounded: ``--fra
 """
 from __future__ import annotations
 
-import json
 import os
 import random
 import select
 import subprocess
 import sys
 import time
+from typing import TYPE_CHECKING
 
-import can
-
-from drivers.scout.codec import MOTION_COMMAND, MOTION_STATE, Decoded, ScoutCodec
 from drivers.scout.config import DEFAULT_UDP_GROUP, BusConfig
-from runtime.cli import CliError
+from runtime.cli import CliError, json_dumps, non_negative_int, port_or_zero, positive_int
+
+if TYPE_CHECKING:                 # python-can and cantools load when the bench runs, not at registration
+    import can
 
 RAW_REQUEST, RAW_REPLY = 0x7F0, 0x7F1
 REPLY_TIMEOUT_S = 0.5
@@ -28,13 +28,15 @@ REPLY_TIMEOUT_S = 0.5
 def register(commands) -> None:
     p = commands.command("bench", "can", "CAN command->feedback latency over udp_multicast (hop_limit 0)", _bench,
                          group_help="benchmarks (each prints its figures)")
-    p.add_argument("--frames", type=int, default=2000, help="measured round trips per variant (default 2000)")
-    p.add_argument("--warmup", type=int, default=100)
-    p.add_argument("--port", type=int, default=0, help="udp_multicast port (default: a random free-looking one)")
+    p.add_argument("--frames", type=positive_int, default=2000,
+                   help="measured round trips per variant (default 2000, at least 10)")
+    p.add_argument("--warmup", type=non_negative_int, default=100)
+    p.add_argument("--port", type=port_or_zero, default=0,
+                   help="udp_multicast port (default: a random free-looking one)")
     p.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
 
 
-def _bus(port: int) -> can.BusABC:
+def _bus(port: int) -> "can.BusABC":
     from drivers.scout.bus import open_bus
     return open_bus(BusConfig(interface="udp_multicast", channel=DEFAULT_UDP_GROUP, port=port, hop_limit=0))
 
@@ -49,23 +51,27 @@ def _percentile(sorted_us: list[float], q: float) -> float:
 
 
 class _Client:
-    def __init__(self, bus: can.BusABC) -> None:
+    def __init__(self, bus: "can.BusABC") -> None:
+        from drivers.scout.codec import ScoutCodec
         self.bus = bus
         self.codec = ScoutCodec()
 
     def codec_round_trip(self, seq: int) -> float | None:
+        from drivers.scout.codec import MOTION_STATE
         v, w = _seq_values(seq)
         t0 = time.perf_counter_ns()
         self.bus.send(self.codec.motion_command(v, w))
         return self._wait(t0, lambda m: m.arbitration_id == MOTION_STATE and self._matches(m, v, w))
 
     def raw_round_trip(self, seq: int) -> float | None:
+        import can
         payload = seq.to_bytes(8, "big")
         t0 = time.perf_counter_ns()
         self.bus.send(can.Message(arbitration_id=RAW_REQUEST, data=payload, is_extended_id=False))
         return self._wait(t0, lambda m: m.arbitration_id == RAW_REPLY and bytes(m.data) == payload)
 
-    def _matches(self, msg: can.Message, v: float, w: float) -> bool:
+    def _matches(self, msg: "can.Message", v: float, w: float) -> bool:
+        from drivers.scout.codec import Decoded
         r = self.codec.decode(msg)
         return (isinstance(r, Decoded) and abs(r.signals["linear_velocity_mps"] - v) < 5e-4
                 and abs(r.signals["angular_velocity_radps"] - w) < 5e-4)
@@ -120,7 +126,7 @@ def _bench(args) -> int:
           f"{figures['raw_p99_us']:.0f} us; {figures['lost']} lost of {2 * args.frames}")
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump(figures, fh, indent=2)
+            fh.write(json_dumps(figures, indent=2))
     return 0
 
 
@@ -150,6 +156,9 @@ def _measure(client: _Client, frames: int, warmup: int) -> dict:
 
 def _respond(port: int, total: int, idle_s: float = 5.0) -> int:
     """The child: answer until ``total`` requests were served or nothing came for ``idle_s``."""
+    import can
+
+    from drivers.scout.codec import MOTION_COMMAND, MOTION_STATE, Decoded, ScoutCodec
     bus = _bus(port)
     codec = ScoutCodec()
     print("ready", flush=True)

@@ -1,24 +1,20 @@
 """`hexplore can ...`: decode, odometry and track-width calibration from recorded logs; record and replay.
 
 ``decode`` prints one JSON object per frame (``t`` = the log's own seconds, ``id``, ``name``, ``dir``, SI signals;
-malformed frames as ``{"t", "id", "error"}``) and a one-line count on stderr. ``odometry`` replays the log through the
-driver stage and prints the 0x311 pose plus the 0x221 cross-check (``motion_*``). Unreadable input: exit 1.
+malformed frames as ``{"t", "id", "error"}``) and a one-line count on stderr, which names the first malformed line
+by its number in the file. ``odometry`` replays the log through the driver stage and prints the 0x311 pose plus the
+0x221 cross-check (``motion_*``). A log holds ``candump -L`` lines or candump's default output. Unreadable input:
+exit 1. python-can and cantools are imported by the handlers, not at registration.
 """
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from collections import Counter
 
-from drivers.scout import canlog
-from drivers.scout.codec import ODOMETRY, Decoded, ScoutCodec
 from drivers.scout.config import DEFAULT_UDP_GROUP, DEFAULT_UDP_PORT, BaseConfig, BusConfig
-from drivers.scout.odometry import calibrate_track_width
-from drivers.scout.protocol import ScoutDriverStage
-from runtime.cli import CliError
-from runtime.clock import MonotonicClock
+from runtime.cli import CliError, finite_float, json_dumps, non_negative_float, non_negative_int, port
 
 GROUP_HELP = "Scout-Mini CAN: decode, odometry, calibration, record, replay"
 
@@ -32,19 +28,20 @@ def register(commands) -> None:
     p = commands.command("can", "odometry", "Dead-reckon the pose from a log's 0x311 (and 0x221 as a cross-check)",
                          _odometry)
     p.add_argument("log")
-    p.add_argument("--track-width", type=float, default=BaseConfig.track_width_m, metavar="M",
+    p.add_argument("--track-width", type=finite_float, default=BaseConfig.track_width_m, metavar="M",
                    help=f"effective track width B_eff (default {BaseConfig.track_width_m})")
     p = commands.command("can", "calibrate", "Estimate the effective track width from a spin-in-place log",
                          _calibrate)
     p.add_argument("log")
     rot = p.add_mutually_exclusive_group(required=True)
-    rot.add_argument("--turns", type=float, help="full turns made in the log, counter-clockwise positive")
-    rot.add_argument("--yaw-deg", type=float, help="total rotation in degrees, counter-clockwise positive")
+    rot.add_argument("--turns", type=finite_float, help="full turns made in the log, counter-clockwise positive")
+    rot.add_argument("--yaw-deg", type=finite_float, help="total rotation in degrees, counter-clockwise positive")
     p = commands.command("can", "record", "Record a bus to a log (the suffix picks the format)", _record)
     p.add_argument("out")
     _bus_args(p)
-    p.add_argument("--seconds", type=float, default=math.inf, help="stop after this long (default: Ctrl-C)")
-    p.add_argument("--max-frames", type=int, default=0, help="stop after this many frames (0: no limit)")
+    p.add_argument("--seconds", type=non_negative_float, default=math.inf,
+                   help="stop after this long (default: Ctrl-C)")
+    p.add_argument("--max-frames", type=non_negative_int, default=0, help="stop after this many frames (0: no limit)")
     p = commands.command("can", "replay", "Send a log's frames onto a bus", _replay)
     p.add_argument("log")
     _bus_args(p)
@@ -64,7 +61,7 @@ def _id_list(text: str) -> frozenset[int]:
 def _bus_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--interface", choices=("socketcan", "virtual", "udp_multicast"), default="socketcan")
     p.add_argument("--channel", help=f"can0 / a virtual channel / a multicast group (default {DEFAULT_UDP_GROUP})")
-    p.add_argument("--port", type=int, default=DEFAULT_UDP_PORT, help="udp_multicast port")
+    p.add_argument("--port", type=port, default=DEFAULT_UDP_PORT, help="udp_multicast port")
 
 
 def _bus_config(args) -> BusConfig:
@@ -76,6 +73,7 @@ def _bus_config(args) -> BusConfig:
 
 
 def _open_log(path: str):
+    from drivers.scout import canlog
     try:
         return canlog.read_log(path)
     except canlog.LogError as exc:
@@ -84,6 +82,7 @@ def _open_log(path: str):
 
 def _items(path: str):
     """read_log's items; a LogError raised while iterating becomes a CliError."""
+    from drivers.scout import canlog
     it = _open_log(path)
     try:
         yield from it
@@ -99,11 +98,14 @@ class FrameFormatter:
     """A frame as ``can decode`` prints it; counts frames by outcome."""
 
     def __init__(self, names: bool = False) -> None:
+        from drivers.scout.codec import ScoutCodec
         self.codec = ScoutCodec()
         self.names = names
         self.counts: Counter = Counter()
 
     def __call__(self, msg) -> dict:
+        from drivers.scout import canlog
+        from drivers.scout.codec import Decoded
         self.counts["frames"] += 1
         result = self.codec.decode(msg)
         base = {"t": msg.timestamp, "id": int(msg.arbitration_id)}
@@ -118,63 +120,93 @@ class FrameFormatter:
                 row[f"{sig}_name"] = table.get(int(result.signals[sig]), "unknown")
         return row
 
-    def summary(self) -> str:
+    def summary(self, problems: "BadLines | None" = None) -> str:
         c = self.counts
         parts = [f"{c['frames']} frames", f"{c['decoded']} decoded"]
         parts += [f"{c[k]} {k}" for k in sorted(c) if k not in ("frames", "decoded") and c[k]]
-        return ", ".join(parts)
+        return ", ".join(parts) + (f" ({problems.first_text()})" if problems and problems.count else "")
+
+
+class BadLines:
+    """The log's malformed lines: counted, and the first named by its line number in the file."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.first = None
+
+    def add(self, problem) -> None:
+        self.count += 1
+        if self.first is None:
+            self.first = problem
+
+    def first_text(self) -> str:
+        p = self.first
+        where = f"line {p.line}" if p.line else "at the end"
+        return f"first bad line: {where}: {p.reason}"
 
 
 def _decode(args) -> int:
+    from drivers.scout import canlog
     fmt = FrameFormatter(args.names)
+    bad = BadLines()
     try:
         for item in _items(args.log):
             if isinstance(item, canlog.LogProblem):
                 fmt.counts["bad_line"] += 1
+                bad.add(item)
                 continue
             if args.ids is not None and item.arbitration_id not in args.ids:
                 continue
-            print(json.dumps(fmt(item)))
+            print(json_dumps(fmt(item)))
         sys.stdout.flush()
     except BrokenPipeError:          # `| head`: stop quietly
         sys.stdout = None
         return 0
-    print(f"hexplore can decode: {fmt.summary()}", file=sys.stderr)
-    if fmt.counts["frames"] == 0 and fmt.counts["bad_line"]:
-        raise CliError(f"{args.log}: no readable frames ({fmt.counts['bad_line']} malformed lines)")
+    if fmt.counts["frames"] == 0 and bad.count:
+        raise CliError(f"{args.log}: no readable frames ({bad.count} malformed lines; {bad.first_text()})")
+    print(f"hexplore can decode: {fmt.summary(bad)}", file=sys.stderr)
     return 0
 
 
 def _odometry(args) -> int:
+    from drivers.scout import canlog
+    from drivers.scout.codec import ODOMETRY
+    from drivers.scout.protocol import ScoutDriverStage
     if not args.track_width > 0:
         raise CliError("--track-width must be > 0")
     stage = ScoutDriverStage(BaseConfig(track_width_m=args.track_width))
-    bad_lines = 0
+    bad = BadLines()
     first = last = None
     for item in _items(args.log):
         if isinstance(item, canlog.LogProblem):
-            bad_lines += 1
+            bad.add(item)
             continue
         first = item.timestamp if first is None else first
         last = item.timestamp
         stage.receive([(item.timestamp, item)])
     odo, motion = stage.odometry, stage.motion_odometry
-    if first is None and bad_lines:
-        raise CliError(f"{args.log}: no readable frames ({bad_lines} malformed lines)")
+    if first is None and bad.count:
+        raise CliError(f"{args.log}: no readable frames ({bad.count} malformed lines; {bad.first_text()})")
     if odo.frames == 0:
         raise CliError(f"{args.log}: no 0x{ODOMETRY:03X} odometry frames")
     pose = odo.pose
     rejected = dict(stage.stats.rx_rejected)
-    print(json.dumps({
+    print(json_dumps({
         "x_m": pose.x_m, "y_m": pose.y_m, "yaw_rad": pose.yaw_rad, "distance_m": odo.distance_m,
         "motion_x_m": motion.x_m, "motion_y_m": motion.y_m, "motion_yaw_rad": motion.pose.yaw_rad,
         "motion_distance_m": motion.distance_m, "odometry_frames": odo.frames, "motion_frames": motion.frames,
         "odometer_resets": odo.resets, "track_width_m": args.track_width, "duration_s": round(last - first, 6),
-        "rejected": rejected, "bad_lines": bad_lines}))
+        "rejected": rejected, "bad_lines": bad.count, "first_bad_line": bad.first.line if bad.first else None}))
+    if bad.count:
+        print(f"hexplore can odometry: warning: {args.log}: skipped {bad.count} malformed lines "
+              f"({bad.first_text()})", file=sys.stderr)
     return 0
 
 
 def _calibrate(args) -> int:
+    from drivers.scout import canlog
+    from drivers.scout.codec import ODOMETRY, Decoded, ScoutCodec
+    from drivers.scout.odometry import calibrate_track_width
     yaw = 2.0 * math.pi * args.turns if args.turns is not None else math.radians(args.yaw_deg)
     codec = ScoutCodec()
 
@@ -194,7 +226,7 @@ def _calibrate(args) -> int:
     if wheel > 0 and cal.centre_m > 0.1 * wheel:
         print(f"hexplore can calibrate: warning: the centre moved {cal.centre_m:.2f} m against {wheel:.2f} m of "
               f"wheel travel; not a clean spin in place", file=sys.stderr)
-    print(json.dumps({"track_width_m": cal.track_width_m, "yaw_rad": cal.yaw_rad, "left_m": cal.left_m,
+    print(json_dumps({"track_width_m": cal.track_width_m, "yaw_rad": cal.yaw_rad, "left_m": cal.left_m,
                       "right_m": cal.right_m, "centre_m": cal.centre_m, "frames": cal.frames, "resets": cal.resets,
                       "default_track_width_m": BaseConfig.track_width_m}))
     return 0
@@ -212,6 +244,8 @@ def _open_bus(args):
 
 
 def _record(args) -> int:
+    from drivers.scout import canlog
+    from runtime.clock import MonotonicClock
     clock = MonotonicClock()
     bus = _open_bus(args)
     try:
@@ -235,6 +269,7 @@ def _record(args) -> int:
 
 
 def _replay(args) -> int:
+    from drivers.scout import canlog
     msgs = canlog.select(canlog.frames(_items(args.log)), args.dir, args.ids)
     bus = _open_bus(args)
     try:

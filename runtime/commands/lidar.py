@@ -2,11 +2,11 @@
 from __future__ import annotations
 
 import argparse
-import json
+import socket
 import sys
 from pathlib import Path
 
-from ..cli import CliError
+from ..cli import CliError, json_dumps, non_negative_float, port
 from ..config import from_dict, read_toml
 
 MODELS = ("vlp16",)
@@ -27,9 +27,9 @@ def register(commands) -> None:
                          _replay, group_help=help_)
     p.add_argument("capture", metavar="CAPTURE", help="pcap or pcapng file")
     p.add_argument("--host", default="127.0.0.1", help="destination address (default 127.0.0.1)")
-    p.add_argument("--port", type=int, default=2368, help="destination port for data packets (default 2368)")
-    p.add_argument("--position-port", type=int, default=8308, help="destination port for position packets")
-    p.add_argument("--speed", type=float, default=1.0, help="pace multiplier; 0 = as fast as possible")
+    p.add_argument("--port", type=port, default=2368, help="destination port for data packets (default 2368)")
+    p.add_argument("--position-port", type=port, default=8308, help="destination port for position packets")
+    p.add_argument("--speed", type=non_negative_float, default=1.0, help="pace multiplier; 0 = as fast as possible")
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -70,19 +70,25 @@ def _warn_if_cut(reader, path: str) -> None:
 def _info(args) -> int:
     from drivers.vlp16.capture import summarize_capture
     from drivers.vlp16.pcap import PcapError
+    config = _config(args)
     try:
-        summary = summarize_capture(args.capture, _config(args))
+        summary = summarize_capture(args.capture, config)
     except PcapError as exc:
         raise CliError(str(exc)) from None
     except FileNotFoundError:
         raise CliError(f"{args.capture}: no such file") from None
+    except IsADirectoryError:
+        raise CliError(f"{args.capture}: is a directory, not a capture") from None
     if summary["records"] == 0:
         raise CliError(f"{args.capture}: no readable record")
+    if summary["packets"]["data"] == 0:          # as `lidar decode` says: nothing of the sensor's in it
+        raise CliError(f"{args.capture}: no VLP-16 data packets (UDP port {config.data_port}; "
+                       f"{summary['records']} records, {summary['packets']['position']} position packets)")
     if summary["truncated"] or summary["corrupt"]:
         print(f"hexplore: warning: {args.capture}: {'truncated' if summary['truncated'] else 'corrupt'} after "
               f"{summary['records']} whole records (summarised those)", file=sys.stderr)
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(json_dumps(summary, indent=2))
     else:
         print(format_summary(summary))
     return 0
@@ -138,8 +144,10 @@ def _decode(args) -> int:
 def _replay(args) -> int:
     from drivers.vlp16.pcap import PcapError
     from drivers.vlp16.replay import Replayer, load_capture
-    if args.speed < 0:
-        raise CliError("--speed must be >= 0")
+    try:                                          # once, here: not a DNS look-up per packet, and one line if none
+        address = socket.getaddrinfo(args.host, args.port, socket.AF_INET, socket.SOCK_DGRAM)[0][4][0]
+    except (socket.gaierror, UnicodeError) as exc:
+        raise CliError(f"--host {args.host}: cannot resolve ({getattr(exc, 'strerror', None) or exc})") from None
     try:
         packets = load_capture(args.capture)
     except PcapError as exc:
@@ -148,7 +156,9 @@ def _replay(args) -> int:
         raise CliError(f"{args.capture}: no such file") from None
     if not packets:
         raise CliError(f"{args.capture}: no VLP-16 packets")
-    stats = Replayer(packets, args.host, {2368: args.port, 8308: args.position_port}, args.speed).run()
+    stats = Replayer(packets, address, {2368: args.port, 8308: args.position_port}, args.speed).run()
+    if stats.sent == 0 and stats.send_errors:
+        raise CliError(f"could not send to {args.host}: all {stats.send_errors} packets failed")
     print(f"sent {stats.sent} packets to {args.host} in {stats.duration_s:.3f} s "
           f"({stats.late} late, {stats.send_errors} send errors)")
     return 0

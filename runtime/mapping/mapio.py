@@ -56,10 +56,29 @@ class MapFile:
 def _field(meta: dict, key: str, path: Path, kind=float):
     if key not in meta:
         raise MapFileError(f"{path}: missing '{key}'")
+    return _value(meta[key], key, path, kind)
+
+
+def _value(value, key: str, path: Path, kind=float):
+    """``kind(value)``, refusing what YAML may hold instead (a list, a date, ``.nan``, ``.inf``, a bool)."""
+    if kind is not str and (isinstance(value, bool) or not isinstance(value, (int, float, str))):
+        raise MapFileError(f"{path}: '{key}' is not a {kind.__name__}")
     try:
-        return kind(meta[key])
-    except (TypeError, ValueError):
+        out = kind(value)
+    except (TypeError, ValueError, OverflowError):
         raise MapFileError(f"{path}: '{key}' is not a {kind.__name__}") from None
+    if kind is float and not math.isfinite(out):
+        raise MapFileError(f"{path}: '{key}' is not a finite number")
+    return out
+
+
+def _triple(meta: dict, key: str, path: Path, what: str) -> tuple[float, float, float] | None:
+    value = meta.get(key)
+    if value is None:
+        return None
+    if not (isinstance(value, (list, tuple)) and len(value) == 3):
+        raise MapFileError(f"{path}: {key} must be {what}")
+    return tuple(_value(v, f"{key}[{i}]", path) for i, v in enumerate(value))
 
 
 def load_map(yaml_path: str | Path) -> MapFile:
@@ -72,28 +91,49 @@ def load_map(yaml_path: str | Path) -> MapFile:
         raise MapFileError(f"{path}: cannot read ({exc})") from None
     except yaml.YAMLError:
         raise MapFileError(f"{path}: not valid YAML") from None
+    except RecursionError:
+        raise MapFileError(f"{path}: not valid YAML (nested too deeply)") from None
     if not isinstance(meta, dict):
         raise MapFileError(f"{path}: not a map_server YAML (expected a mapping)")
-    image = path.parent / str(_field(meta, "image", path, str))
+    image_name = meta.get("image")
+    if not isinstance(image_name, str) or not image_name.strip():
+        raise MapFileError(f"{path}: missing 'image'" if image_name is None else f"{path}: 'image' is not a str")
+    image = path.parent / image_name
     resolution = _field(meta, "resolution", path)
     if not resolution > 0:
         raise MapFileError(f"{path}: resolution must be > 0")
-    origin = meta.get("origin", [0.0, 0.0, 0.0])
-    if not (isinstance(origin, (list, tuple)) and len(origin) == 3):
-        raise MapFileError(f"{path}: origin must be [x, y, yaw]")
-    negate = int(meta.get("negate", 0))
-    occ_t = float(meta.get("occupied_thresh", 0.65))
-    free_t = float(meta.get("free_thresh", 0.196))
-    start = meta.get("start")
-    if start is not None and not (isinstance(start, (list, tuple)) and len(start) == 3):
-        raise MapFileError(f"{path}: start must be [x, y, theta]")
-    pixels = cv2.imread(str(image), cv2.IMREAD_GRAYSCALE)
-    if pixels is None:
+    origin = _triple(meta, "origin", path, "[x, y, yaw]") or (0.0, 0.0, 0.0)
+    negate = _value(meta.get("negate", 0), "negate", path, int)
+    occ_t = _value(meta.get("occupied_thresh", 0.65), "occupied_thresh", path)
+    free_t = _value(meta.get("free_thresh", 0.196), "free_thresh", path)
+    start = _triple(meta, "start", path, "[x, y, theta]")
+    try:
+        pixels = cv2.imread(str(image), cv2.IMREAD_GRAYSCALE)
+    except cv2.error:
+        pixels = None
+    if pixels is None or pixels.size == 0:
         raise MapFileError(f"{image}: missing or not an image")
     tri = tri_from_pixels(pixels, negate, occ_t, free_t)
-    return MapFile(tri=tri, resolution_m=resolution, origin=tuple(float(v) for v in origin),
-                   start=None if start is None else tuple(float(v) for v in start),
-                   yaml_path=path, image_path=image)
+    return MapFile(tri=tri, resolution_m=resolution, origin=origin, start=start, yaml_path=path, image_path=image)
+
+
+def check_start(m: MapFile, path: str | Path | None = None) -> None:
+    """Refuse (``MapFileError``, one line) a start pose outside the map or on a cell that is not free: a robot
+    cannot start in a wall, in the unknown, or on the map's edge (the simulator's border is a wall)."""
+    if m.start is None:
+        return
+    where = path if path is not None else m.yaml_path
+    x, y, _ = m.start
+    row, col = m.cell_of(x, y)
+    if not (0 <= row < m.height and 0 <= col < m.width):
+        x0, y0 = m.origin[0], m.origin[1]
+        raise MapFileError(f"{where}: the start ({x:g}, {y:g}) lies outside the map (x {x0:g} .. "
+                           f"{x0 + m.width * m.resolution_m:g}, y {y0:g} .. {y0 + m.height * m.resolution_m:g} m)")
+    if row in (0, m.height - 1) or col in (0, m.width - 1):
+        raise MapFileError(f"{where}: the start ({x:g}, {y:g}) lies on the map's edge (a wall in the simulator)")
+    if m.tri[row, col] != FREE:
+        kind = "a wall" if m.tri[row, col] == OCCUPIED else "an unknown cell"
+        raise MapFileError(f"{where}: the start ({x:g}, {y:g}) lies in {kind} (row {row}, column {col})")
 
 
 def tri_from_pixels(pixels: np.ndarray, negate: int = 0, occupied_thresh: float = 0.65,
