@@ -21,6 +21,7 @@ to. Only when ``max_recoveries`` of them in a row have brought no progress does 
 """
 from __future__ import annotations
 
+import collections
 import math
 import time
 from collections import Counter
@@ -88,7 +89,13 @@ class Autonomy:
         self.goal: Goal | None = None
         self.path: Path | None = None
         self.done: Done | None = None
-        self.decisions: list[Decision] = []
+        self.decisions: collections.deque[Decision] = collections.deque(maxlen=100_000)
+        self.decisions_made = 0                  # all of them (``decisions`` keeps the latest)
+        self.last_control_ok = True              # the last control cycle found a command (the safety gate counts)
+        self.returning = False                   # driving back to the start (the supervisor's return)
+        self.returned = False                    # ... and there (or given up: ``return_failures``)
+        self.return_failures = 0
+        self.return_start_m: float | None = None # odometry travelled when the return began (return_m apart)
         self.outcomes: Counter[str] = Counter()
         self.travelled_m = 0.0
         self._last_xy: tuple[float, float] | None = None
@@ -118,16 +125,34 @@ class Autonomy:
         if update.stats is None or update.snapshot is None:
             return update
         self.snapshot = update.snapshot
-        if self.done is None:
+        if self.returning:
+            self._replan_if_due(now)
+        elif self.done is None:
             self._decide_if_due(now)
             self._replan_if_due(now)
         return update
+
+    # ------------------------------------------------------------------ the return to the start
+    def start_return(self, now: float) -> None:
+        """Drive back to the start pose (the ``odom`` origin): exploration done or the battery low. The explorer
+        is not asked again; its goal, if any, is preempted."""
+        if self.returning:
+            return
+        if self.goal is not None:
+            self._report("preempted")
+        self.returning = True
+        self.return_start_m = self.travelled_m
+        self._set_goal(Goal(now, 0.0, 0.0, "return"), now)
+        self._event(now, "return_started", "driving back to the start", Severity.INFO)
+        self._plan(now)
 
     # ------------------------------------------------------------------ control
     def control(self, now: float, velocity: tuple[float, float]) -> VelocityCommand:
         zero = VelocityCommand(now, 0.0, 0.0)
         pose = self.poses.latest
-        if self.done is not None or self.snapshot is None or pose is None or self.goal is None:
+        self.last_control_ok = True
+        if (self.done is not None and not self.returning) or self.snapshot is None or pose is None \
+                or self.goal is None:
             return zero
         if self.recovery.active is not None:
             command = self.recovery.step(self.snapshot, pose, now)
@@ -141,6 +166,7 @@ class Autonomy:
             self._finish_goal("reached", now)
             return zero
         if debug.status == "no_legal_trajectory":
+            self.last_control_ok = False
             self._blocked_cycles += 1
             if self._blocked_cycles >= self.config.blocked_cycles_to_recover:
                 self._recover(now, str(debug.failure))
@@ -191,6 +217,8 @@ class Autonomy:
 
     # ------------------------------------------------------------------ goal life cycle
     def _decide_if_due(self, now: float) -> None:
+        if self.returning:
+            return
         due = self.goal is None or now - self._last_decide_s >= self.config.recheck_period_s
         for _ in range(self.config.max_decisions_per_update):
             if not due or self.done is not None:
@@ -203,6 +231,7 @@ class Autonomy:
         t0 = time.perf_counter()
         result = self.explorer.step(self.snapshot, now, self.travelled_m)
         ms = (time.perf_counter() - t0) * 1e3
+        self.decisions_made += isinstance(result, (Done, Goal))
         if isinstance(result, Done):
             self.decisions.append(Decision(now, ms, "done"))
             if self.goal is not None:
@@ -217,7 +246,11 @@ class Autonomy:
             return False
         if self.goal is not None:
             self._report("preempted")
-        self.goal = result
+        self._set_goal(result, now)
+        return not self._plan(now)
+
+    def _set_goal(self, goal: Goal, now: float) -> None:
+        self.goal = goal
         self._progress = (math.inf, now)
         self._stall_since = now
         self._blocked_cycles = 0
@@ -225,7 +258,12 @@ class Autonomy:
         self._barrier_seen = 0
         self.recovery.cancel()
         self.controller.reset()
-        return not self._plan(now)
+
+    def resume(self, now: float) -> None:
+        """After a pause: the time stood still is no goal's fault (progress and stall clocks restart)."""
+        self._progress = (self._progress[0], now)
+        self._stall_since = now
+        self._blocked_cycles = 0
 
     def _replan_if_due(self, now: float) -> None:
         if self.goal is not None and now - self._last_plan_s >= self.config.replan_period_s:
@@ -279,10 +317,27 @@ class Autonomy:
     def _finish_goal(self, outcome: str, now: float) -> None:
         if self.goal is None:
             return
+        if self.returning:
+            self._finish_return(outcome, now)
+            return
         self._report(outcome)
         self.goal, self.path = None, None
         self.recovery.cancel()
         self._last_decide_s = -math.inf          # decide again on the next map update
+
+    def _finish_return(self, outcome: str, now: float, max_failures: int = 3) -> None:
+        """The home goal: reached -> returned; failed -> try again from where the robot is, ``max_failures``
+        times, then stop where it is (``return_failed``)."""
+        if outcome == "reached":
+            self.goal, self.path, self.returned = None, None, True
+            self._event(now, "returned", "back at the start", Severity.INFO)
+            return
+        self.return_failures += 1
+        if self.return_failures >= max_failures:
+            self.goal, self.path, self.returned = None, None, True
+            self._event(now, "return_failed", f"gave up after {self.return_failures} failed attempts", Severity.ERROR)
+            return
+        self._set_goal(Goal(now, 0.0, 0.0, "return"), now)
 
     def _report(self, outcome: str) -> None:
         self.outcomes[outcome] += 1

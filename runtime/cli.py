@@ -34,6 +34,7 @@ BUILTIN = (
     "runtime.commands.bench",
     "runtime.commands.bench_can",
     "runtime.commands.replay",
+    "runtime.commands.run",
 )
 
 

@@ -41,8 +41,8 @@ SOURCE = "safety"
 class StopZoneConfig:
     """The box beyond the bumper the command drives towards (TOML ``[safety.stop_zone]``)."""
     enabled: bool = True
-    depth_m: float = 0.06             # zone depth beyond the bumper at standstill ...
-    depth_per_mps_s: float = 0.15     # ... plus this many seconds of the commanded speed
+    depth_m: float = 0.01             # zone depth beyond the bumper at standstill (a noise margin) ...
+    depth_per_mps_s: float = 0.07     # ... plus this many seconds of the commanded speed, plus the braking distance
     z_min_m: float = 0.05             # returns lower than this above the floor are the floor
     z_max_m: float = 1.0              # returns higher than this are above the robot
     min_points: int = 3               # this many returns in the zone hold the robot (one is noise)
@@ -82,14 +82,24 @@ class StopZone:
         self.config = config
         self.half_length_m = 0.5 * robot.length_m
         self.half_width_m = 0.5 * robot.width_m
+        self.decel_mps2 = robot.max_decel_mps2
         # deepest zone any legal command can ask for: the candidates kept per revolution
-        self.max_depth_m = config.depth_m + config.depth_per_mps_s * robot.hardware_max_v_mps
+        self.max_depth_m = self._depth(robot.hardware_max_v_mps)
         self.front_gap_m = np.empty(0)     # sorted distances beyond the front bumper of the candidate points
         self.rear_gap_m = np.empty(0)      # ... and beyond the rear bumper
         self.stamp_s: float | None = None  # when the points were last updated
 
+    def _depth(self, v_mps: float) -> float:
+        v = abs(v_mps)
+        return self.config.depth_m + self.config.depth_per_mps_s * v + v * v / (2.0 * self.decel_mps2)
+
     def depth_m(self, v_mps: float) -> float:
-        return min(self.config.depth_m + self.config.depth_per_mps_s * abs(v_mps), self.max_depth_m)
+        """Where the robot would still be moving if it braked now: the margin, the distance covered before a zero
+        reaches the base (``depth_per_mps_s``: a control period plus a CAN period) and the braking distance at the
+        robot's deceleration limit. Nearer points are a collision the controller did not prevent; farther ones
+        are the controller's business (its footprint check on the map), so the zone never overrides a plan that
+        stops in time."""
+        return min(self._depth(v_mps), self.max_depth_m)
 
     def update(self, points: np.ndarray, now: float) -> None:
         """Keep the points that any zone could contain, as gaps beyond each bumper (sorted)."""

@@ -410,7 +410,7 @@ def test_gate_each_hold_reason():
     g.note_control(True)
     assert g.hold_reason(now, healthy(now), sup, 0.5) is None
     g2 = gate_at(wall(A + 0.04))
-    assert g2.hold_reason(now, healthy(now), sup, 0.2) == "stop zone: 50 points 0.04 m ahead"
+    assert g2.hold_reason(now, healthy(now), sup, 0.3) == "stop zone: 50 points 0.04 m ahead"
     sup.operator("pause", now)
     assert g.hold_reason(now, healthy(now), sup, 0.5) == "supervisor paused"
     g.shutdown(now)
@@ -466,7 +466,7 @@ def test_wall_just_ahead_holds_forward_but_not_reverse_or_turning():
     g, sup, now = gate_at(wall(A + 0.03)), exploring(), 10.0
     h = healthy(now)
     assert g.hold_reason(now, h, sup, 0.3) == "stop zone: 50 points 0.03 m ahead"
-    assert g.hold_reason(now, h, sup, 0.02) is not None       # at the in-place limit: gated
+    assert gate_at(wall(A + 0.005)).hold_reason(now, h, sup, 0.02) is not None   # at the in-place limit: gated
     assert g.hold_reason(now, h, sup, -0.2) is None           # reversing away from it
     assert g.hold_reason(now, h, sup, 0.0) is None            # turning in place
     assert g.hold_reason(now, h, sup, 0.019) is None
@@ -478,9 +478,9 @@ def test_wall_just_ahead_holds_forward_but_not_reverse_or_turning():
 def test_zone_grows_with_speed():
     g, sup, now = gate_at(wall(A + 0.15)), exploring(), 10.0
     h = healthy(now)
-    assert g.hold_reason(now, h, sup, 0.3) is None            # 0.06 + 0.15 * 0.3 = 0.105 m deep
-    assert g.hold_reason(now, h, sup, 0.7) is not None        # 0.165 m deep
-    assert g.zone.depth_m(1.0) == pytest.approx(0.21)
+    assert g.hold_reason(now, h, sup, 0.4) is None            # 0.01 + 0.07 * 0.4 + 0.4**2 / 4 = 0.078 m deep
+    assert g.hold_reason(now, h, sup, 0.7) is not None        # 0.01 + 0.049 + 0.1225 = 0.18 m deep
+    assert g.zone.depth_m(1.0) == pytest.approx(0.01 + 0.07 + 0.25)   # margin + latency + braking at 2 m/s^2
 
 
 def test_points_inside_the_body_beside_it_below_or_above_do_not_hold():

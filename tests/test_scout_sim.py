@@ -9,7 +9,8 @@ import can
 import pytest
 
 from drivers.scout import canlog, codec as c
-from drivers.scout.bus import BusStepper, poll
+from drivers.scout.bus import poll
+from drivers.scout.driver import ScoutBaseDriver
 from drivers.scout.config import BaseConfig
 from drivers.scout.odometry import calibrate_track_width
 from drivers.scout.protocol import ScoutDriverStage
@@ -29,8 +30,8 @@ class LockStep:
         self.host_bus = can.Bus(interface="virtual", channel=channel)
         self.base_bus = can.Bus(interface="virtual", channel=channel)
         self.sim = SimulatedScoutBase(self.base_bus, sim_cfg)
-        self.stage = ScoutDriverStage(base_cfg)
-        self.stepper = BusStepper(_Tap(self.host_bus, recorder) if recorder else self.host_bus, self.stage)
+        self.stepper = ScoutBaseDriver(base_cfg, bus=_Tap(self.host_bus, recorder) if recorder else self.host_bus).open()
+        self.stage = self.stepper.stage
         self.t = 0.0
         self.events = []
 
@@ -121,7 +122,7 @@ def test_square_with_slip_needs_and_gets_the_calibrated_track_width(rig, tmp_pat
     log = tmp_path / "spin.log"
     with canlog.LogRecorder(log) as rec:         # calibration run: spin two turns of true rotation
         r = rig(sim_cfg=slip, recorder=rec)
-        r.stepper.bus.clock = lambda: r.t
+        r.stepper._given_bus.clock = lambda: r.t
         r.run(until=lambda: r.stage.mode_confirmed)
         r.run(command=(0.0, 1.0), until=lambda: r.sim.yaw_travel_rad >= 4 * math.pi)
         r.run(1.0)

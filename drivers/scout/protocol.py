@@ -1,13 +1,14 @@
 """The Scout-Mini driver stage: received frames + ``now`` in, frames to send + typed messages + events out.
 
-No sockets, threads or clocks inside: the live wrapper (``driver.ScoutBaseDriver``) and the lock-step simulator
-(``bus.BusStepper``) drive the same object. What it does:
+No sockets, threads or clocks inside: the driver (``driver.ScoutBaseDriver``, threaded on the robot, stepped in the
+lock-step simulator and replay) owns the bus around it. What it does:
 
 * enters CAN command mode: 0x421 [01] every ``mode_retry_s`` until 0x211 reports mode 1 (and again whenever the
   base falls back to standby, or after the bus was reopened);
 * sends 0x111 at ``command_rate_hz``: the commanded velocity, clamped, refused if non-finite, acceleration-limited,
   and zero whenever motion is not allowed (mode unconfirmed, RC takeover, e-stop/exception, stale feedback,
-  a stale command, a V1 base, after shutdown); an explicit ``stop`` goes out at once, bypassing the limit;
+  a stale command, a V1 base, after shutdown, or while the ``interlock`` (the safety gate) names a reason); an
+  explicit ``stop`` and the interlock's first hold go out at once, bypassing the limit;
 * decodes feedback into MotionState / OdometerReading / BaseStatus / BmsState, odometry into Pose2D (``odom``),
   and reports what goes wrong as Events, never exceptions.
 """
@@ -16,7 +17,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Iterable
+from typing import Callable, Iterable
 
 import can
 
@@ -81,8 +82,13 @@ class _Freshness:
 
 class ScoutDriverStage:
     def __init__(self, config: BaseConfig = BaseConfig(), geometry: RobotGeometry = RobotGeometry(),
-                 codec: c.ScoutCodec | None = None) -> None:
+                 codec: c.ScoutCodec | None = None,
+                 interlock: Callable[[float, float], str | None] | None = None) -> None:
+        """``interlock(now, target_v_mps)`` is asked at every tick: a reason (str) holds zero, None lets the
+        command through. It is the last gate before the wire (runtime/safety.py)."""
         self.config = config
+        self.interlock = interlock
+        self.held_by: str | None = None                # the interlock's reason while it holds
         self.codec = codec or c.ScoutCodec()
         self.gate = CommandGate(geometry)
         self.odometry = WheelOdometry(config.track_width_m, config.odometer_max_speed_mps)
@@ -194,8 +200,18 @@ class ScoutDriverStage:
             self._start_s = now
         self._check_freshness(now, out)
         self._mode_entry(now, out)
+        self._check_interlock(now)
         self._command_slot(now, out)
         return out
+
+    def _check_interlock(self, now: float) -> None:
+        if self.interlock is None:
+            return
+        reason = self.interlock(now, self._target[0])
+        if reason is not None and self.held_by is None:
+            self.gate.hard_stop()
+            self._stop_pending = True             # the first zero goes out on this tick, not at the next slot
+        self.held_by = reason
 
     # --- internals ------------------------------------------------------------------------------------------
     def _event(self, now: float, kind: str, detail: str, severity: Severity = Severity.WARNING) -> Event:
@@ -328,7 +344,7 @@ class ScoutDriverStage:
             self._command_stale = True
             out.events.append(self._event(now, "command_stale", f"no velocity command for "
                                           f"{self.config.command_timeout_s:.2f} s; ramping to zero"))
-        if self.motion_allowed():
+        if self.motion_allowed() and self.held_by is None:
             target = (0.0, 0.0) if stale_cmd else self._target
             v, w = self.gate.limit(target[0], target[1], dt)
         else:

@@ -7,6 +7,8 @@ CAN frames on a python-can ``virtual`` bus, nothing else. One thread, one seed: 
 """
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import math
 import subprocess
@@ -89,9 +91,15 @@ class ScanQueue:
         return out
 
 
+def simulator_settings(settings: Settings) -> Settings:
+    """The simulator has no operator to press start: the supervisor arms and explores at once."""
+    return dataclasses.replace(settings, safety=dataclasses.replace(settings.safety, autostart=True))
+
+
 class LockstepSim:
     def __init__(self, spec: RunSpec, settings: Settings, sim: SimSensorConfig,
                  record_dir: Path | None = None) -> None:
+        settings = simulator_settings(settings)
         self.spec, self.settings, self.sim = spec, settings, sim
         self.warm_up_s = warm_up(spec.explorer, settings)     # before the clock starts: no JIT in decision times
         self.world = World.from_yaml(spec.map_yaml, wall_height_m=sim.world.wall_height_m, robot=settings.robot)

@@ -6,7 +6,8 @@ stamps), planar scans and truth poses (when used) to a ``LinkReceiver`` on anoth
 ``udp_multicast`` (``hop_limit`` 0) on a freshly allocated port and a random group, so parallel runs never cross.
 Once the child prints ``ready``, this side picks the sim epoch (a CLOCK_MONOTONIC instant) and writes it to the
 child's stdin: both processes then run on ``ScaledClock(speed, epoch)``, one sim clock ``--speed`` times faster
-than the wall. ``run_paced`` steps the real ``Runtime`` until it is Done, the budget is spent or the child dies;
+than the wall. The same live loops as ``hexplore run`` (runtime/live.py: the lidar ingest thread, the CAN driver thread, the
+paced main tick) run until the explorer is Done, the budget is spent or the child dies;
 the child is then ended by its pid (SIGTERM, SIGKILL if it lingers) in a ``finally``, its truth file (true
 trajectory, collisions, its own loop statistics) is read back, and the result is the lock-step run's
 ``RunResult`` (plus ``realtime``: clocks, lag, drops), so the same writer serves both modes.
@@ -42,14 +43,15 @@ from drivers.scout.bus import open_bus
 from drivers.scout.config import BusConfig
 from drivers.vlp16.packets import DATA_PORT
 from drivers.vlp16.sources import Packet, UdpSource
-from runtime.app import Runtime, run_paced
-from runtime.clock import MonotonicClock, RateKeeper, ScaledClock
+from runtime.app import Runtime
+from runtime.clock import MonotonicClock, ScaledClock
+from runtime.live import LiveRun
 from runtime.config import to_dict
 from runtime.frames import Transform2D
 from runtime.settings import Settings
 from runtime.warmup import warm_up
 
-from .closed_loop import SIM_EPOCH_S, Recorder, RunResult, RunSpec
+from .closed_loop import SIM_EPOCH_S, Recorder, RunResult, RunSpec, simulator_settings
 from .devices import read_truth
 from .recording import RecordingBus
 from .run_output import coverage, place_in_map
@@ -123,26 +125,22 @@ class ScaledPacketSource:
         self.udp.close()
 
 
-class _Fed:
-    """What ``run_paced`` steps: truth poses from the link first (``--localization truth``), then the runtime."""
+def truth_feeder(runtime: Runtime, link: LinkReceiver | None, drain_link: bool):
+    """Before each tick: truth poses from the link (``--localization truth``; packets mode reads the link here,
+    nobody else does). None when there is nothing to feed."""
+    if link is None:
+        return None
 
-    def __init__(self, runtime: Runtime, link: LinkReceiver | None, drain_link: bool) -> None:
-        self.runtime, self.link, self.drain_link = runtime, link, drain_link
-
-    def step(self, now: float) -> None:
-        if self.link is not None:
-            if self.drain_link:                  # packets mode: nobody else reads the link
-                self.link.read()
-            for pose in self.link.take_poses():
-                self.runtime.add_pose(pose)
-        self.runtime.step(now)
-
-    def shutdown(self, now: float) -> None:
-        self.runtime.shutdown(now)
+    def feed(now: float) -> None:
+        if drain_link:
+            link.read()
+        for pose in link.take_poses():
+            runtime.add_pose(pose)
+    return feed
 
 
 class _Monitor:
-    """``run_paced``'s stop condition; samples coverage against sim time on the way."""
+    """The live run's stop condition; samples coverage against sim time on the way."""
 
     def __init__(self, spec: RunSpec, runtime: Runtime, proc: subprocess.Popen, world: World) -> None:
         self.spec, self.runtime, self.proc, self.world = spec, runtime, proc, world
@@ -215,7 +213,6 @@ class _Endpoints:
     """This run's sockets and bus; the child is told their numbers."""
     udp: UdpSource
     link: LinkReceiver | None
-    bus: object
     can_group: str
     can_port: int
 
@@ -227,13 +224,12 @@ class _Endpoints:
         self.udp.close()
         if self.link is not None:
             self.link.close()
-        self.bus.shutdown()
 
 
 class RealtimeSim:
     def __init__(self, spec: RunSpec, settings: Settings, sim: SimSensorConfig,
                  options: RealtimeOptions = RealtimeOptions(), record_dir: Path | None = None) -> None:
-        self.spec, self.settings, self.sim, self.options = spec, settings, sim, options
+        self.spec, self.settings, self.sim, self.options = spec, simulator_settings(settings), sim, options
         self.record_dir = record_dir
         self.world = World.from_yaml(spec.map_yaml, wall_height_m=sim.world.wall_height_m, robot=settings.robot)
         self._own_dir = options.work_dir is None
@@ -254,7 +250,7 @@ class RealtimeSim:
             warm_s = warm_up(self.spec.explorer, self.settings)        # meanwhile the child gets ready
             # The clock's epoch is provisional until the handshake fixes it, before anything reads the clock.
             clock = ScaledClock(self.options.speed)
-            packets, recorder = self._build_runtime(ep, clock)
+            packets, recorder = self._build_run(ep, clock)
             ready_wait_s = self._handshake(ep, clock)
             result = self._loop(ep, clock)
             result.realtime.update(warm_up_s=round(warm_s, 3), ready_wait_s=round(ready_wait_s, 3),
@@ -273,29 +269,31 @@ class RealtimeSim:
 
     def _open(self) -> _Endpoints:
         udp = UdpSource("127.0.0.1", data_port=0, position_port=None, clock=MonotonicClock())
-        link = bus = None
         try:
             link = LinkReceiver(0) if self.needs_link else None
-            can_port, can_group = free_udp_port(), random_group()
-            bus = open_bus(BusConfig(interface="udp_multicast", channel=can_group, port=can_port))
         except BaseException:
             udp.close()
-            if link is not None:
-                link.close()
             raise
-        return _Endpoints(udp, link, bus, can_group, can_port)
+        return _Endpoints(udp, link, random_group(), free_udp_port())
 
-    def _build_runtime(self, ep: _Endpoints, clock: ScaledClock):
+    def _build_run(self, ep: _Endpoints, clock: ScaledClock):
+        """The same live loops as ``hexplore run`` (runtime/live.py), on the shared sim clock."""
         spec = self.spec
         recorder = Recorder(self.record_dir, spec, self.settings, self.sim) if self.record_dir else None
-        bus = ep.bus if recorder is None else RecordingBus(ep.bus, recorder.can_writer, clock, SIM_EPOCH_S)
         if recorder is not None:
             recorder.meta.update(mode="realtime", speed=self.options.speed)
+        bus_config = BusConfig(interface="udp_multicast", channel=ep.can_group, port=ep.can_port)
+
+        def bus_factory():
+            bus = open_bus(bus_config)
+            return bus if recorder is None else RecordingBus(bus, recorder.can_writer, clock, SIM_EPOCH_S)
         packets = ScaledPacketSource(ep.udp, clock, recorder.lidar if recorder else None)
         inputs = {"packets": packets} if self.sim.sensor == "packets" else {"scans": ep.link}
         localization = "odometry" if spec.localization == "odometry" else "external"
-        self.runtime = Runtime(self.settings, bus, spec.explorer, localization=localization, seed=spec.seed,
-                               **inputs)
+        self.live = LiveRun(self.settings, spec.explorer, clock, bus_factory=bus_factory,
+                            localization=localization, seed=spec.seed, loop_hz=1.0 / spec.tick_s, **inputs)
+        self.runtime = self.live.runtime
+        self.live.before_step = truth_feeder(self.runtime, ep.link, self.sim.sensor == "packets")
         return packets, recorder
 
     def _handshake(self, ep: _Endpoints, clock: ScaledClock) -> float:
@@ -324,8 +322,7 @@ class RealtimeSim:
         spec = self.spec
         monitor = _Monitor(spec, self.runtime, self.proc, self.world)
         wall0 = time.monotonic()
-        keeper = run_paced(_Fed(self.runtime, ep.link, self.sim.sensor == "packets"), clock, 1.0 / spec.tick_s,
-                           monitor)
+        live = self.live.run(until=monitor)
         wall_s, sim_end = time.monotonic() - wall0, clock.now()
         monitor.sample(sim_end)
         if monitor.child_exit is not None:
@@ -334,7 +331,7 @@ class RealtimeSim:
         rc = self._end_child()
         if not self.truth_path.exists():
             raise DevicesError(f"devices process (status {rc}) wrote no truth file: {self._last_words()}")
-        result = self._result(read_truth(self.truth_path), monitor, keeper, sim_end, wall_s)
+        result = self._result(read_truth(self.truth_path), monitor, live.keeper, sim_end, wall_s)
         result.realtime.update(devices_pid=self.proc.pid, devices_returncode=rc)
         return result
 
@@ -385,7 +382,7 @@ class RealtimeSim:
         return " ".join(lines[-1].split()) if lines else "(nothing on stderr)"
 
     # ------------------------------------------------------------------------------------------------ results
-    def _result(self, truth: dict, monitor: _Monitor, keeper: RateKeeper, sim_end: float,
+    def _result(self, truth: dict, monitor: _Monitor, keeper: dict, sim_end: float,
                 wall_s: float) -> RealtimeResult:
         spec, runtime = self.spec, self.runtime
         traj = clip_trajectory(truth["trajectory"], sim_end)
@@ -398,19 +395,15 @@ class RealtimeSim:
         self.world.pose = tuple(float(v) for v in traj[-1, 1:])
         stats = truth["stats"]
         busy = sum(v["total_s"] for v in runtime.times.table().values())
-        ks = keeper.stats
         realtime = {"speed": self.options.speed, "sim_s": round(sim_end, 3), "wall_s": round(wall_s, 3),
                     "real_time_factor": round(sim_end / wall_s, 3) if wall_s > 0 else None,
                     "runtime_busy_fraction": round(busy / wall_s, 4) if wall_s > 0 else None,
                     # steps and control cycles per sim second: below 1/tick_s and 1/control_period_s the runtime
                     # did not keep up with the speed (the rate keeper skips slots rather than burst)
-                    "runtime_step_hz": round(ks.frames / sim_end, 2) if sim_end > 0 else None,
+                    "runtime_step_hz": round(keeper["frames"] / sim_end, 2) if sim_end > 0 else None,
                     "control_hz": round(runtime.times.calls["control"] / sim_end, 2) if sim_end > 0 else None,
-                    "runtime_rate_keeper": {"rate_hz": round(1.0 / keeper.period_s, 3), "frames": ks.frames,
-                                            "lagged_frames": ks.lagged_frames, "overruns": ks.overruns,
-                                            "max_lag_s": round(ks.max_lag_s, 6),
-                                            "mean_lag_s": round(ks.total_lag_s / ks.lagged_frames, 6)
-                                            if ks.lagged_frames else 0.0},
+                    "runtime_rate_keeper": keeper,
+                    "command_interval_sim_ms": self.live.driver.command_intervals.summary_ms(),
                     "devices": stats}
         return RealtimeResult(spec=spec, world=self.world, runtime=runtime, trajectory=traj, curve=curve,
                               distance_to_target_m=reached, termination=monitor.termination, sim_s=sim_end,

@@ -1,0 +1,166 @@
+"""``hexplore run`` behind its flags: settings + overrides, the explorer (frontier-only, with an event, when the
+model cannot be used), warm-up before arming, the sockets, the live loops, then the outputs.
+
+The endpoints come from the config (``[lidar]`` bind_address/data_port, ``[base.bus]``); the flags override them.
+Nothing listens on all interfaces unless the config says so (configs/robot.toml names the robot's addresses).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from .clock import MonotonicClock
+from .config import ConfigError
+from .messages import Event, Severity
+from .settings import Settings, load_settings
+
+FOREIGN_TABLES = ("sim", "replay")      # other tools' tables a runtime config may carry
+
+
+@dataclass(frozen=True)
+class RunRequest:
+    config: Path
+    explorer: str = "hybrid"
+    model: Path | None = None
+    lidar_port: int | None = None
+    can_port: int | None = None
+    can_group: str | None = None
+    max_s: float | None = None
+    record: Path | None = None
+    out: Path = Path("out/run")
+    seed: int = 0
+
+
+def resolve_settings(request: RunRequest) -> Settings:
+    settings, _ = load_settings(request.config, foreign=FOREIGN_TABLES)
+    lidar, bus = settings.lidar, settings.base.bus
+    if request.lidar_port is not None:
+        lidar = dataclasses.replace(lidar, data_port=request.lidar_port)
+    if request.can_port is not None or request.can_group is not None:
+        if bus.interface != "udp_multicast":
+            raise ValueError(f"--can-port/--can-group apply to a udp_multicast bus; {request.config.name} "
+                             f"configures {bus.interface} {bus.channel}")
+        bus = dataclasses.replace(bus, port=request.can_port or bus.port, channel=request.can_group or bus.channel)
+    settings = dataclasses.replace(settings, lidar=lidar, base=dataclasses.replace(settings.base, bus=bus))
+    if request.model is not None:
+        policy = dataclasses.replace(settings.explore.policy, model_path=str(Path(request.model).resolve()))
+        settings = dataclasses.replace(settings, explore=dataclasses.replace(settings.explore, policy=policy))
+    return settings
+
+
+def choose_explorer(name: str, settings: Settings, seed: int) -> tuple[object, list[Event]]:
+    """The explorer, built once. A learned explorer whose model is missing or corrupt becomes ``frontier`` with an
+    event, never a crash (the hybrid does so itself); an unknown name is the user's error."""
+    from .explore.base import make_explorer, resolve
+    try:
+        resolve(name)
+    except Exception as exc:
+        raise ValueError(f"explorer {name!r}: {' '.join(str(exc).split())}") from None
+    try:
+        return make_explorer(name, settings.explore, seed), []
+    except Exception as exc:       # ModelRefused and anything a broken model file raises
+        detail = f"{name} cannot load its model ({' '.join(str(exc).split())}); running frontier only"
+        return make_explorer("frontier", settings.explore, seed), [Event(0.0, "runtime", "model_refused", detail,
+                                                                          Severity.ERROR)]
+
+
+class EventLog:
+    """events.jsonl, one line per event as it happens (``t``, ``source``, ``kind``, ``detail``, ``severity``),
+    flushed at most once a second; a write error is counted, never raised (the robot keeps running)."""
+
+    def __init__(self, path: Path, flush_period_s: float = 1.0) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = open(path, "w", encoding="utf-8")
+        self._period = flush_period_s
+        self._last_flush = time.monotonic()
+        self.written = 0
+        self.errors = 0
+
+    def __call__(self, e: Event) -> None:
+        if self._fh is None:
+            return
+        try:
+            self._fh.write(json.dumps(event_json(e)) + "\n")
+            self.written += 1
+            if time.monotonic() - self._last_flush > self._period:
+                self._fh.flush()
+                self._last_flush = time.monotonic()
+        except (OSError, ValueError):
+            self.errors += 1
+
+    def close(self) -> None:
+        if self._fh is not None:
+            try:
+                self._fh.close()
+            except OSError:
+                self.errors += 1
+            self._fh = None
+
+
+def event_json(e: Event) -> dict:
+    t = e.stamp_s if math.isfinite(e.stamp_s) else None
+    return {"t": None if t is None else round(t, 6), "source": e.source, "kind": e.kind, "detail": e.detail,
+            "severity": e.severity.name.lower()}
+
+
+def robot_run(request: RunRequest) -> dict:
+    """The whole run; returns the summary (also written to ``--out``)."""
+    from drivers.scout.bus import open_bus
+    from drivers.vlp16.sources import UdpSource
+
+    from .live import LiveRun, install_signals
+    from .run_report import write_outputs
+    from .warmup import warm_up
+
+    try:
+        settings = resolve_settings(request)
+    except ConfigError:
+        raise
+    explorer, early_events = choose_explorer(request.explorer, settings, request.seed)
+    warm_s = warm_up("frontier" if early_events else request.explorer, settings)
+    clock = MonotonicClock()
+    out = Path(request.out)
+    log = EventLog(out / "events.jsonl")
+    recorder = _recorder(request, settings, clock, log)
+    sink = log if recorder is None else _tee(log, recorder.event)
+    lidar_cfg = settings.lidar
+    udp = UdpSource(lidar_cfg.bind_address, lidar_cfg.data_port, lidar_cfg.position_port, lidar_cfg.rcvbuf_bytes,
+                    clock=clock)
+    bus_factory = (lambda: open_bus(settings.base.bus)) if recorder is None else \
+        (lambda: recorder.wrap_bus(open_bus(settings.base.bus)))
+    wall0 = time.perf_counter()
+    try:
+        run = LiveRun(settings, explorer, clock, bus_factory=bus_factory, packets=udp, seed=request.seed,
+                      event_sink=sink, on_packet=None if recorder is None else recorder.lidar, max_s=request.max_s)
+        for e in early_events:
+            run.runtime._emit(dataclasses.replace(e, stamp_s=clock.now()))
+        restore = install_signals(run)
+        try:
+            result = run.run()
+        finally:
+            restore()
+        summary = write_outputs(out, run, result, request, warm_s=warm_s, wall_s=time.perf_counter() - wall0)
+    finally:
+        udp.close()
+        if recorder is not None:
+            recorder.close()
+        log.close()
+    return summary
+
+
+def _tee(a, b):
+    def sink(e: Event) -> None:
+        a(e)
+        b(e)
+    return sink
+
+
+def _recorder(request: RunRequest, settings: Settings, clock, log):
+    if request.record is None:
+        return None
+    from .recording import open_run_recorder
+    return open_run_recorder(request.record, settings, clock, explorer=request.explorer, seed=request.seed)
