@@ -33,6 +33,7 @@ from typing import Callable
 
 import can
 
+from drivers.vlp16.packets import DATA_PORT, POSITION_PORT
 from drivers.vlp16.pcap import PcapWriter
 
 from .clock import Clock
@@ -42,6 +43,7 @@ from .messages import Event, Severity
 SOURCE = "recorder"
 PCAP_RECORD_OVERHEAD_BYTES = 16 + 14 + 20 + 8     # pcap record header + Ethernet + IPv4 + UDP
 PCAP_HEADER_BYTES = 24
+POSITION_PACKET_BYTES = 512
 
 
 class RecordError(ValueError):
@@ -172,8 +174,11 @@ class RunRecorder:
             return
         self._queue.append(item)
 
-    def lidar(self, payload: bytes, stamp_s: float, port: int = 2368) -> None:
-        """One UDP payload as received (``stamp_s`` on the runtime's clock)."""
+    def lidar(self, payload: bytes, stamp_s: float, port: int | None = None) -> None:
+        """One UDP payload as received (``stamp_s`` on the runtime's clock), written to the port it came on
+        (default: a 512-byte payload is a position packet, anything else a data packet)."""
+        if port is None:
+            port = POSITION_PORT if len(payload) == POSITION_PACKET_BYTES else DATA_PORT
         self._offer("lidar", ("L", payload, stamp_s, port))
 
     def can(self, msg: can.Message, is_rx: bool, stamp_s: float | None = None) -> None:

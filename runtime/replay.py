@@ -157,6 +157,9 @@ def _finish(pcaps, logs, settings, replay, explorer, seed, origin, recorded_expl
         if p.is_dir():
             raise ReplayInputError(f"{p}: is a directory")
     check_readable(pcaps, logs)
+    if first_stamp_pcap(pcaps, (settings.lidar.data_port,)) is None:
+        raise ReplayInputError(f"{pcaps[0]}: no VLP-16 data packets (UDP port {settings.lidar.data_port})"
+                               + (f" in any of {len(pcaps)} files" if len(pcaps) > 1 else ""))
     if replay.stationary:
         logs = []
     if origin is None:

@@ -58,11 +58,13 @@ class CanStats:
     synthetic: bool = False             # no CAN log: a stationary base was synthesised
 
 
-def first_stamp_pcap(paths: list[Path]) -> float | None:
+def first_stamp_pcap(paths: list[Path], ports: tuple[int, ...] | None = None) -> float | None:
+    """The first UDP record's stamp (to or from one of ``ports``, when given); None when there is none."""
     for p in paths:
         try:
             for rec in PcapReader(p):
-                return rec.stamp_s
+                if ports is None or rec.dst_port in ports or rec.src_port in ports:
+                    return rec.stamp_s
         except (PcapError, OSError):
             continue
     return None

@@ -39,7 +39,7 @@ def test_files_read_back_with_the_drivers_readers(tmp_path):
     stamps = [10.0 + 0.001327 * i for i in range(50)]
     for i, t in enumerate(stamps):
         rec.lidar(PAYLOAD[:-1] + bytes([i]), t)
-    rec.lidar(b"\x00" * 512, 10.05, port=8308)                       # a position packet keeps its port
+    rec.lidar(b"\x00" * 512, 10.05)                                  # a position packet goes to its port
     rec.can(can.Message(arbitration_id=0x221, data=bytes(8)), True, stamp_s=10.02)
     rec.can(can.Message(arbitration_id=0x111, data=bytes([0, 100, 0, 0, 0, 0, 0, 0])), False, stamp_s=10.03)
     rec.event(Event(10.04, "scout", "can_mode", "CAN mode confirmed", Severity.INFO))

@@ -202,9 +202,23 @@ def test_truncated_pcap_and_garbage_can_lines_are_counted_reported_skipped(tmp_p
     assert strict.returncode == 1
 
 
-def test_cli_refuses_nonsense_in_one_line(tmp_path, cli):
+def _main(capsys, *args: str) -> tuple[int, str]:
+    """``hexplore ARGS`` in this process: (exit status, stderr)."""
+    from runtime.cli import main
+    capsys.readouterr()
+    try:
+        rc = main(list(args))
+    except SystemExit as exc:              # argparse's own usage errors leave parse_args this way
+        rc = exc.code
+    return rc, capsys.readouterr().err
+
+
+def test_cli_refuses_nonsense_in_one_line(tmp_path, cli, capsys):
     junk = tmp_path / "junk.pcap"
     junk.write_bytes(b"random bytes, not a capture" * 10)
+    other = tmp_path / "other_port.pcap"
+    with PcapWriter(other, src=("10.0.0.2", 9998), dst=("10.0.0.1", 9999)) as w:
+        w.write(b"x" * 1206, 1.0)
     cases = [
         ((str(RUN), "--pcap", str(junk), "--out", str(tmp_path / "o")), 2),
         (("--out", str(tmp_path / "o")), 2),
@@ -215,13 +229,18 @@ def test_cli_refuses_nonsense_in_one_line(tmp_path, cli):
         ((str(tmp_path / "missing"), "--out", str(tmp_path / "o")), 1),
         ((str(tmp_path), "--out", str(tmp_path / "o")), 1),                       # a folder with no meta.json
         (("--pcap", str(junk), "--out", str(tmp_path / "o")), 1),
+        (("--pcap", str(other), "--out", str(tmp_path / "o")), 1),                # no VLP-16 data at all
         (("--pcap", str(tmp_path / "nope.pcap"), "--out", str(tmp_path / "o")), 1),
         ((str(RUN), "--out", str(tmp_path / "o"), "--explorer", "no-such-explorer"), 1),
         (("--pcap", str(RUN / "lidar.pcap"), "--config", str(junk), "--out", str(tmp_path / "o")), 1),
     ]
-    for args, code in cases:
-        line = assert_clean_error(cli("replay", *args), code)
-        assert "internal error" not in line, (args, line)
+    for args, code in cases:                # in-process (a subprocess each costs ~1 s of imports)
+        rc, err = _main(capsys, "replay", *args)
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert rc == code and len(lines) == 1 and lines[0].startswith("hexplore"), (args, rc, err)
+        assert "internal error" not in err and "Traceback" not in err, (args, err)
+    line = assert_clean_error(cli("replay", str(RUN), "--pcap", str(junk), "--out", str(tmp_path / "o")), 2)
+    assert "not both" in line                # and the same through a real process
 
 
 def test_the_model_is_pinned_by_its_hash(tmp_path, cli):
