@@ -65,8 +65,12 @@ class LiveRun:
     def __init__(self, settings: Settings, explorer: str | Explorer, clock: Clock, *, bus_factory,
                  packets=None, scans=None, localization: str = "odometry", seed: int = 0,
                  event_sink: Callable[[Event], None] | None = None, on_packet=None, loop_hz: float = 100.0,
-                 max_s: float | None = None, memory_period_s: float = 10.0, before_step=None) -> None:
+                 max_s: float | None = None, memory_period_s: float = 10.0, before_step=None,
+                 linger: bool = False) -> None:
+        """``linger``: after the supervisor's end keep the loops running (stationary, mapping) until ``max_s`` or a
+        stop request, e.g. to keep a parked robot's map and telemetry up."""
         self.clock = clock
+        self.linger = linger
         self.loop_hz = loop_hz
         self.max_s = max_s
         self.memory_period_s = memory_period_s
@@ -79,6 +83,7 @@ class LiveRun:
         self.runtime = Runtime(settings, None, explorer, lidar=self.lidar, driver=self.driver,
                                localization=localization, seed=seed, event_sink=event_sink)
         self.driver.stage.interlock = self.runtime.interlock
+        self.event_sources: list[Callable[[], list[Event]]] = []     # e.g. the recorder's own events
         self._stop_reason: str | None = None
         self._operator: collections.deque[str] = collections.deque(maxlen=16)
 
@@ -109,6 +114,9 @@ class LiveRun:
                 if self.before_step is not None:
                     self.before_step(now)
                 rt.step(now)
+                for source in self.event_sources:
+                    for e in source():
+                        rt._emit(e)
                 phases.setdefault(rt.supervisor.state.value, round(now - start, 3))
                 if now >= next_mem:
                     memory.append((round(now - start, 1), rss_mb().get("rss_mb")))
@@ -131,10 +139,10 @@ class LiveRun:
         rt = self.runtime
         if self._stop_reason is not None:
             return self._stop_reason
-        if rt.ended:
+        if rt.ended and not self.linger:
             return rt.supervisor.state.value          # "done" or "faulted"
         if self.max_s is not None and now - start >= self.max_s:
-            return "max_s"
+            return rt.supervisor.state.value if rt.ended else "max_s"
         for name, part in (("can", self.driver), ("lidar", self.lidar)):
             if getattr(part, "error", None) is not None:
                 rt._emit(Event(now, "runtime", "loop_crashed", f"{name}: {part.error!r}", Severity.ERROR))

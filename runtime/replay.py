@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.vlp16.packets import DATA_PORT, POSITION_PORT
 from drivers.vlp16.sources import QueueSource
 
 from .app import Runtime
@@ -157,6 +158,11 @@ def _finish(pcaps, logs, settings, replay, explorer, seed, origin, recorded_expl
         if p.is_dir():
             raise ReplayInputError(f"{p}: is a directory")
     check_readable(pcaps, logs)
+    if first_stamp_pcap(pcaps, (settings.lidar.data_port,)) is None and \
+            first_stamp_pcap(pcaps, (DATA_PORT,)) is not None:
+        # `hexplore run --record` writes the sensor's own ports (2368/8308) whatever port the run listened on
+        settings = dataclasses.replace(settings, lidar=dataclasses.replace(
+            settings.lidar, data_port=DATA_PORT, position_port=POSITION_PORT))
     if first_stamp_pcap(pcaps, (settings.lidar.data_port,)) is None:
         raise ReplayInputError(f"{pcaps[0]}: no VLP-16 data packets (UDP port {settings.lidar.data_port})"
                                + (f" in any of {len(pcaps)} files" if len(pcaps) > 1 else ""))

@@ -33,6 +33,7 @@ class RunRequest:
     record: Path | None = None
     out: Path = Path("out/run")
     seed: int = 0
+    linger: bool = False
 
 
 def resolve_settings(request: RunRequest) -> Settings:
@@ -130,12 +131,18 @@ def robot_run(request: RunRequest) -> dict:
     lidar_cfg = settings.lidar
     udp = UdpSource(lidar_cfg.bind_address, lidar_cfg.data_port, lidar_cfg.position_port, lidar_cfg.rcvbuf_bytes,
                     clock=clock)
-    bus_factory = (lambda: open_bus(settings.base.bus)) if recorder is None else \
-        (lambda: recorder.wrap_bus(open_bus(settings.base.bus)))
+    if recorder is None:
+        bus_factory = lambda: open_bus(settings.base.bus)              # noqa: E731 - reopened after bus errors
+    else:
+        from .recording import RecordingCanBus
+        bus_factory = lambda: RecordingCanBus(open_bus(settings.base.bus), recorder)   # noqa: E731
     wall0 = time.perf_counter()
     try:
         run = LiveRun(settings, explorer, clock, bus_factory=bus_factory, packets=udp, seed=request.seed,
-                      event_sink=sink, on_packet=None if recorder is None else recorder.lidar, max_s=request.max_s)
+                      event_sink=sink, on_packet=None if recorder is None else recorder.lidar, max_s=request.max_s,
+                      linger=request.linger)
+        if recorder is not None:
+            run.event_sources.append(recorder.take_events)
         for e in early_events:
             run.runtime._emit(dataclasses.replace(e, stamp_s=clock.now()))
         restore = install_signals(run)
@@ -160,7 +167,17 @@ def _tee(a, b):
 
 
 def _recorder(request: RunRequest, settings: Settings, clock, log):
+    """``--record DIR``: lidar pcap + CAN candump (both directions), events, the resolved config and the model's
+    hash (runtime/recording.py). Files are stamped on the wall clock's epoch + the run's monotonic clock."""
     if request.record is None:
         return None
-    from .recording import open_run_recorder
-    return open_run_recorder(request.record, settings, clock, explorer=request.explorer, seed=request.seed)
+    from .recording import RecordError, RunRecorder
+    model = settings.explore.policy.model_path or None
+    if model is None and request.explorer in ("dqn", "hybrid"):
+        from .policy.session import DEFAULT_MODEL
+        model = str(DEFAULT_MODEL)
+    try:
+        return RunRecorder(request.record, clock=clock, settings=settings, explorer=request.explorer,
+                           seed=request.seed, model_path=model, epoch_s=time.time() - clock.now())
+    except RecordError as exc:
+        raise ValueError(str(exc)) from None

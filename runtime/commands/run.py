@@ -30,6 +30,8 @@ def register(commands) -> None:
     p.add_argument("--record", type=Path, metavar="DIR", help="record lidar pcap, CAN candump, events, config")
     p.add_argument("--out", type=Path, default=Path("out/run"), metavar="DIR", help="outputs (default out/run)")
     p.add_argument("--seed", type=int, default=0, help="the explorer's seed")
+    p.add_argument("--linger", action="store_true",
+                   help="after the end (done or faulted) keep the loops running, stationary, until --max-s or a signal")
 
 
 def _port(text: str) -> int:
@@ -56,7 +58,9 @@ def _run(args) -> int:
     from ..robot_run import RunRequest, robot_run
     request = RunRequest(config=args.config, explorer=args.explorer, model=args.model, lidar_port=args.lidar_port,
                          can_port=args.can_port, can_group=args.can_group, max_s=args.max_s, record=args.record,
-                         out=args.out, seed=args.seed)
+                         out=args.out, seed=args.seed, linger=args.linger)
+    if args.linger and args.max_s is None:
+        raise CliError("--linger needs --max-s (or a signal) to end")
     try:
         summary = robot_run(request)
     except ValueError as exc:
