@@ -7,6 +7,7 @@ float, got str``). Integers are accepted where a float is expected; lists become
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
@@ -118,10 +119,14 @@ def to_dict(obj: Any) -> Any:
 
 
 def read_toml(path: str | Path) -> dict:
+    """A TOML file as a dict; one ``ConfigError`` line naming the file for anything unreadable: missing, not
+    UTF-8, not TOML, or holding ``nan`` / ``inf`` (TOML allows them; no setting means anything by them)."""
     p = Path(path)
     try:
         with p.open("rb") as fh:
-            return tomllib.load(fh)
+            data = tomllib.load(fh)
+        _refuse_non_finite(data, p)
+        return data
     except FileNotFoundError:
         raise ConfigError(f"{p}: no such config file") from None
     except tomllib.TOMLDecodeError as exc:
@@ -131,6 +136,17 @@ def read_toml(path: str | Path) -> dict:
                           f"{exc.start})") from None
     except OSError as exc:
         raise ConfigError(f"{p}: cannot read ({exc.strerror})") from None
+
+
+def _refuse_non_finite(value: Any, path: Path, key: str = "") -> None:
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(f"{path}: {key}: expected a finite number, got {value}")
+    if isinstance(value, dict):
+        for k, v in value.items():
+            _refuse_non_finite(v, path, f"{key}.{k}" if key else str(k))
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            _refuse_non_finite(v, path, f"{key}[{i}]")
 
 
 def load(path: str | Path, cls: type[T]) -> T:

@@ -174,8 +174,9 @@ def _work_dir(pid: int) -> Path | None:
     return None
 
 
-@pytest.mark.slow
 def test_sigterm_ends_a_realtime_sim_like_ctrl_c(tmp_path):
+    """SIGTERM a few seconds into a realtime run: it ends within seconds, exit 143 with one line, after the same
+    clean-up as Ctrl-C (its devices process is gone, its temporary folder removed). About 10 s."""
     proc = subprocess.Popen([sys.executable, "-m", "runtime.cli", "sim", "--mode", "realtime", "--map", str(DEMO),
                              "--explorer", "frontier", "--sensor", "scan2d", "--out", str(tmp_path / "out")],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -203,3 +204,13 @@ def test_sigterm_ends_a_realtime_sim_like_ctrl_c(tmp_path):
     assert "Traceback" not in err and took < 10.0
     assert not any(_alive(c) for c in children)
     assert work and all(str(d).startswith(tempfile.gettempdir()) and not d.exists() for d in work), work
+
+
+def test_a_realtime_run_far_beyond_the_machine_exits_1():
+    """At 200x real time no machine runs 4000 control cycles a second: the run says so instead of a normal line."""
+    proc = subprocess.run([sys.executable, "-m", "runtime.cli", "sim", "--mode", "realtime", "--speed", "200",
+                           "--map", str(DEMO), "--explorer", "frontier", "--sensor", "scan2d", "--max-sim-s", "30"],
+                          capture_output=True, text=True, cwd=REPO, timeout=180)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 1 and len(lines) == 1, (proc.returncode, proc.stderr[-800:])
+    assert "could not keep up at --speed 200" in lines[0] and proc.stdout == ""

@@ -113,13 +113,14 @@ def _binary_line(head: bytes) -> int:
     lines = head.split(b"\n")
     if len(head) >= BINARY_PROBE and len(lines) > 1:
         lines = lines[:-1]                    # cut at the probe's end: maybe mid-character
+    numbered = [(n, line) for n, line in enumerate(lines, 1) if line.strip()]      # blank lines say nothing
     bad = []
-    for number, line in enumerate(lines, 1):
+    for number, line in numbered:
         try:
             line.decode("utf-8")
         except UnicodeDecodeError:
             bad.append(number)
-    return bad[0] if bad and 2 * len(bad) > len(lines) else 0
+    return bad[0] if bad and 2 * len(bad) > len(numbered) else 0
 
 
 def parse_line(raw: bytes | str, number: int = 0) -> LogItem | None:

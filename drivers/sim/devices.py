@@ -261,7 +261,7 @@ def load_devices_config(path: Path | None, sensor: str | None) -> tuple[SimSenso
     if path is not None:
         if path.suffix == ".json":
             try:
-                data = json.loads(path.read_text())
+                data = json.loads(path.read_text(), parse_constant=_no_constant)
             except (OSError, ValueError) as exc:
                 raise ConfigError(f"{path}: cannot read JSON ({exc})") from None
         else:
@@ -269,6 +269,10 @@ def load_devices_config(path: Path | None, sensor: str | None) -> tuple[SimSenso
     sim = from_dict(SimSensorConfig, data.get("sim", {}), "sim")
     robot = from_dict(RobotGeometry, data.get("robot", {}), "robot")
     return (replace(sim, sensor=sensor) if sensor else sim), robot
+
+
+def _no_constant(name: str):
+    raise ValueError(f"{name} is not a setting")
 
 
 # ---------------------------------------------------------------------------------------------------- the CLI

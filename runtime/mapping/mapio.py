@@ -6,7 +6,11 @@ Arrays are stored as images are: row 0 is the top of the picture (the largest y)
 """
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import sys
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -107,14 +111,53 @@ def load_map(yaml_path: str | Path) -> MapFile:
     occ_t = _value(meta.get("occupied_thresh", 0.65), "occupied_thresh", path)
     free_t = _value(meta.get("free_thresh", 0.196), "free_thresh", path)
     start = _triple(meta, "start", path, "[x, y, theta]")
-    try:
-        pixels = cv2.imread(str(image), cv2.IMREAD_GRAYSCALE)
-    except cv2.error:
-        pixels = None
-    if pixels is None or pixels.size == 0:
-        raise MapFileError(f"{image}: missing or not an image")
+    pixels = _read_image(image)
     tri = tri_from_pixels(pixels, negate, occ_t, free_t)
     return MapFile(tri=tri, resolution_m=resolution, origin=origin, start=start, yaml_path=path, image_path=image)
+
+
+def _read_image(image: Path) -> np.ndarray:
+    """The map image, grayscale; one ``MapFileError`` line when it is missing or not a readable image. The codecs
+    (libpng, OpenCV) print their own complaints on the process's stderr: those are caught and, for an image that
+    cannot be read, become the error's reason."""
+    try:
+        data = image.read_bytes()
+    except FileNotFoundError:
+        raise MapFileError(f"{image}: missing or not an image") from None
+    except OSError as exc:
+        raise MapFileError(f"{image}: cannot read ({exc.strerror or exc})") from None
+    said: list[str] = []
+    pixels = None
+    if data:
+        with _c_stderr_to(said):
+            try:
+                pixels = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
+            except cv2.error:
+                pixels = None
+    if pixels is None or pixels.size == 0:
+        why = next((ln.strip() for ln in "".join(said).splitlines() if "error" in ln.lower()), "")
+        raise MapFileError(f"{image}: missing or not an image" + (f" ({why})" if why else ""))
+    return pixels
+
+
+@contextlib.contextmanager
+def _c_stderr_to(sink: list[str]):
+    """File descriptor 2 into a temporary file for the block (what C libraries print there goes to ``sink``)."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):
+        yield
+        return
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            sink.append(tmp.read(4096).decode("utf-8", "replace"))
 
 
 def check_start(m: MapFile, path: str | Path | None = None) -> None:
