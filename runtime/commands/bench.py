@@ -1,7 +1,7 @@
 """`hexplore bench ...` commands that live in the runtime (the simulator adds its own through its entry point)."""
 from __future__ import annotations
 
-from ..cli import CliError, json_dumps, positive_int
+from ..cli import CliError, json_dumps, positive_float, positive_int
 
 
 def register(commands) -> None:
@@ -12,6 +12,13 @@ def register(commands) -> None:
     p.add_argument("--batch", type=positive_int,
                    help="packets per decode call at the live size (default: one revolution)")
     p.add_argument("--repeats", type=positive_int, default=30, help="timed passes per decoder (default 30)")
+    p.add_argument("--json", action="store_true", help="print the numbers as JSON")
+    p = commands.command("bench", "ingest", "lidar ingest under load: a capture looped at N x real time over loopback "
+                         "UDP into the runtime's ingest thread; packets dropped (sent - received + SO_RXQ_OVFL)",
+                         _ingest)
+    p.add_argument("capture", nargs="?", metavar="CAPTURE", help="default: the bundled dual-return capture")
+    p.add_argument("--speed", type=positive_float, default=2.0, help="times the capture's own rate (default 2)")
+    p.add_argument("--seconds", type=positive_float, default=10.0, help="how long to send (wall s, default 10)")
     p.add_argument("--json", action="store_true", help="print the numbers as JSON")
 
 
@@ -34,3 +41,26 @@ def _lidar(args) -> int:
         raise CliError(str(exc)) from None
     print(json_dumps(result, indent=2) if args.json else format_report(result))
     return 0
+
+
+def _ingest(args) -> int:
+    from pathlib import Path
+
+    from drivers.vlp16.bench import bundled_capture
+    from drivers.vlp16.load import run_load
+    from drivers.vlp16.pcap import PcapError
+    path = args.capture or (bundled_capture() and Path(bundled_capture()).with_name("floriantimm_vlp16_dual.pcap"))
+    if not path or not Path(path).exists():
+        raise CliError("no bundled capture found (not running from a checkout): pass one, hexplore bench ingest CAPTURE")
+    try:
+        result = run_load(Path(path), args.speed, args.seconds).as_dict()
+    except (PcapError, ValueError) as exc:
+        raise CliError(" ".join(str(exc).split())) from None
+    if args.json:
+        print(json_dumps(result, indent=2))
+    else:
+        print(f"ingest at {result['speed']:g}x for {result['seconds']:g} s: {result['sent']} packets sent "
+              f"({result['packets_per_s']:.0f}/s), {result['received']} received, {result['kernel_drops']} kernel drops "
+              f"-> {result['drops']} dropped; {result['revolutions']} revolutions; ingest thread busy "
+              f"{100 * result['ingest_busy_fraction']:.1f} %; sender late {result['sender_late']}")
+    return 0 if result["drops"] == 0 else 1

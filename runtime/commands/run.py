@@ -11,10 +11,9 @@ a pause), SIGUSR2 a pause. ``--out`` gets ``map.yaml`` + ``map.png`` (the runtim
 """
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
-from ..cli import CliError
+from ..cli import CliError, port, positive_float, seed
 
 
 def register(commands) -> None:
@@ -23,35 +22,15 @@ def register(commands) -> None:
                    help="configs/robot.toml on the robot, configs/sim.toml against `hexplore sim devices`")
     p.add_argument("--explorer", default="hybrid", help="goal chooser (default: hybrid)")
     p.add_argument("--model", type=Path, metavar="FILE.onnx", help="the learned explorers' model")
-    p.add_argument("--lidar-port", type=_port, metavar="P", help="VLP-16 data port (overrides [lidar] data_port)")
-    p.add_argument("--can-port", type=_port, metavar="Q", help="udp_multicast CAN port (overrides [base.bus])")
+    p.add_argument("--lidar-port", type=port, metavar="P", help="VLP-16 data port (overrides [lidar] data_port)")
+    p.add_argument("--can-port", type=port, metavar="Q", help="udp_multicast CAN port (overrides [base.bus])")
     p.add_argument("--can-group", metavar="G", help="udp_multicast CAN group (overrides [base.bus] channel)")
-    p.add_argument("--max-s", type=_positive, metavar="S", help="stop after S seconds")
+    p.add_argument("--max-s", type=positive_float, metavar="S", help="stop after S seconds")
     p.add_argument("--record", type=Path, metavar="DIR", help="record lidar pcap, CAN candump, events, config")
     p.add_argument("--out", type=Path, default=Path("out/run"), metavar="DIR", help="outputs (default out/run)")
-    p.add_argument("--seed", type=int, default=0, help="the explorer's seed")
+    p.add_argument("--seed", type=seed, default=0, help="the explorer's seed")
     p.add_argument("--linger", action="store_true",
                    help="after the end (done or faulted) keep the loops running, stationary, until --max-s or a signal")
-
-
-def _port(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
-    if not 0 < value < 65536:
-        raise argparse.ArgumentTypeError(f"port out of range: {value}")
-    return value
-
-
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0 < value < float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive finite number (got {text})")
-    return value
 
 
 def _run(args) -> int:
