@@ -13,7 +13,9 @@ kinematics, and emits 0x211 (10 Hz), 0x221 and 0x311 (50 Hz) like the real base:
 
 The world simulator drives the hooks: ``pose`` / ``set_pose`` (truth, in the base's own frame), ``stop()`` and
 ``blocked`` (a collision), ``refuse_move()`` (the world refused the last step's move), ``rc_active``, ``estop``,
-``fault_code``, ``power_cycle()``.
+``fault_code``, ``power_cycle()``; for fault injection also ``battery_voltage_v`` (what 0x211 reports; starts at
+the config's) and ``feedback_silent`` (True: the base still obeys the host's frames but sends no feedback at all,
+a dead transceiver or a cut CAN-H/L from the base's side).
 
 Against a wall (``refuse_move``) the body stays where the world left it and the base stops (no ramp). Whether the
 odometers count the wheel turns of the refused step is ``contact_odometry``, a modelling choice, not a fact: a
@@ -92,6 +94,8 @@ class SimulatedScoutBase:
         self.estop = False
         self.fault_code = 0
         self.blocked = False
+        self.battery_voltage_v = config.battery_voltage_v
+        self.feedback_silent = False
         self.now_s = start_s
         self.commands_received = 0
         self.timeouts = 0
@@ -232,14 +236,15 @@ class SimulatedScoutBase:
             if t + 1e-9 < at:
                 continue
             due[fid] = t + period if t - at > period else at + period
-            self.bus.send(self._frame(fid, t))
+            if not self.feedback_silent:
+                self.bus.send(self._frame(fid, t))
 
     def _frame(self, fid: int, t: float) -> can.Message:
         if fid == c.SYSTEM_STATE:
             self._count = (self._count + 1) % 256
             state = c.VEHICLE_ESTOP if self.estop else c.VEHICLE_NORMAL
             return self.codec.encode(fid, {"vehicle_state": state, "control_mode": self.control_mode,
-                                           "battery_voltage_v": self.config.battery_voltage_v,
+                                           "battery_voltage_v": self.battery_voltage_v,
                                            "fault_code": self.fault_code, "count": self._count}, timestamp=t)
         if fid == c.MOTION_STATE:
             v, w = self._vc
