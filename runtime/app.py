@@ -32,7 +32,7 @@ from drivers.vlp16.sources import PacketSource
 from .autonomy import Autonomy
 from .clock import Clock, RateKeeper
 from .control.controller import DwaController
-from .explore.base import Explorer, make_explorer
+from .explore.base import Explorer, make_explorer, resolve
 from .inputs import InlineLidar, ScanInput, ScanSource
 from .mapping.stage import MapStage
 from .messages import BaseStatus, BmsState, Event, MotionState, PlanarScan, Pose2D, Severity
@@ -95,7 +95,8 @@ class Runtime:
                                                 interlock=self.interlock).open()
         self.base = self.driver.stage
         map_stage = MapStage(settings.mapping, settings.robot)
-        chooser = make_explorer(explorer, settings.explore, seed) if isinstance(explorer, str) else explorer
+        self._pending: list[Event] = []     # construction events, emitted stamped at the first step
+        chooser = self._explorer(explorer, seed) if isinstance(explorer, str) else explorer
         self.autonomy = Autonomy(map_stage, chooser, AStarPlanner(settings.planner),
                                  DwaController(settings.robot, settings.controller), settings.autonomy)
         self.velocity = (0.0, 0.0)
@@ -105,6 +106,18 @@ class Runtime:
         self._decisions_seen = 0
         self._started = False
         self._shut_down = False
+
+    def _explorer(self, name: str, seed: int) -> Explorer:
+        """The named explorer; one whose model is missing or corrupt (``dqn`` raises ``ModelRefused``, a broken
+        file may raise anything) is replaced by ``frontier`` with a ``model_refused`` event, never a crash. An
+        unknown name is still the caller's error."""
+        resolve(name)
+        try:
+            return make_explorer(name, self.settings.explore, seed)
+        except Exception as exc:
+            detail = f"{name} cannot load its model ({' '.join(str(exc).split())}); running frontier only"
+            self._pending.append(Event(0.0, "runtime", "model_refused", detail, Severity.ERROR))
+            return make_explorer("frontier", self.settings.explore, seed)
 
     # ------------------------------------------------------------------ state
     @property
@@ -139,6 +152,9 @@ class Runtime:
     def step(self, now: float) -> None:
         if not self._started:
             self._started = True
+            for e in self._pending:
+                self._emit(Event(now, e.source, e.kind, e.detail, e.severity))
+            self._pending.clear()
             self.supervisor.ready(now)
         t0 = time.perf_counter()
         if self.stepped:
