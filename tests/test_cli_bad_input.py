@@ -9,6 +9,7 @@ import json
 import math
 import socket
 import subprocess
+import sys
 
 import cv2
 import numpy as np
@@ -457,3 +458,29 @@ def test_devices_on_a_can_port_held_by_another_socket(tmp_path):
         pytest.skip("the multicast bind shared the port on this host")
     line = assert_clean_error(proc)
     assert str(port) in line and "internal error" not in line
+
+
+def test_a_can_bus_group_that_does_not_resolve_is_one_line(tmp_path):
+    log = tmp_path / "x.log"
+    log.write_text(dash_l(*ROWS[0]) + "\n")
+    proc = run_cli("can", "replay", str(log), "--interface", "udp_multicast", "--channel", "no-such-host.invalid",
+                   "--fast", timeout=60)
+    assert "no-such-host.invalid" in one_line(proc, 1)
+
+
+def test_sigterm_on_a_lockstep_sim_is_one_line(tmp_path):
+    import signal
+    import time
+    proc = subprocess.Popen([sys.executable, "-m", "runtime.cli", "sim", "--map", M, "--explorer", "frontier"],
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(4.0)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert one_line(subprocess.CompletedProcess([], proc.returncode, out, err), 143) == \
+        "hexplore: error: terminated (SIGTERM)"
+

@@ -17,6 +17,7 @@ temporary folder removed) and exits 143.
 from __future__ import annotations
 
 import argparse
+import logging
 import signal
 from pathlib import Path
 
@@ -127,6 +128,9 @@ def _sim(args) -> int:
     try:
         return _run_sim(args)
     except KeyboardInterrupt:
+        # the lock-step loop leaves its virtual buses to the garbage collector, whose "not properly shut down"
+        # warnings would follow our one line; the process is ending, so they say nothing
+        logging.getLogger("can").setLevel(logging.CRITICAL)
         if terminated:
             raise CliError("terminated (SIGTERM)", code=143) from None
         raise

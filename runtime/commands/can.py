@@ -9,6 +9,7 @@ exit 1. python-can and cantools are imported by the handlers, not at registratio
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import sys
 from collections import Counter
@@ -238,6 +239,8 @@ def _open_bus(args):
     try:
         return open_bus(cfg)
     except BUS_ERRORS as exc:
+        # the half-built bus would log "not properly shut down" when collected: a second line, and no news
+        logging.getLogger("can").setLevel(logging.CRITICAL)
         raise CliError(f"cannot open {cfg.interface} bus {cfg.channel!r}: {exc}") from None
     except ImportError as exc:
         raise CliError(f"cannot open {cfg.interface} bus: {exc}") from None
