@@ -134,9 +134,16 @@ class LazyParser(ArgumentParser):
 
     def _load(self) -> None:
         loader, self._loader = self._loader, None
-        if loader is not None:
+        if loader is None:
+            return
+        try:
             loader(self)
-            refuse_non_finite(self)
+        except Exception as exc:     # a broken install: one line, as main's handler errors are
+            if os.environ.get("HEXPLORE_DEBUG"):
+                raise
+            self.exit(2, f"hexplore: internal error: cannot load '{self.prog}': {type(exc).__name__}: "
+                         f"{_one_line(exc)} (HEXPLORE_DEBUG=1 shows the traceback)\n")
+        refuse_non_finite(self)
 
     def parse_known_args(self, args=None, namespace=None):
         self._load()

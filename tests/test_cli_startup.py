@@ -214,3 +214,13 @@ def test_a_realtime_run_far_beyond_the_machine_exits_1():
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert proc.returncode == 1 and len(lines) == 1, (proc.returncode, proc.stderr[-800:])
     assert "could not keep up at --speed 200" in lines[0] and proc.stdout == ""
+
+
+def test_a_lazy_command_that_cannot_load_is_one_line(monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "drivers.sim.bench_latency", None)      # its import fails
+    monkeypatch.delenv("HEXPLORE_DEBUG", raising=False)
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["bench", "latency", "--reps", "1"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and len(err.strip().splitlines()) == 1
+    assert "cannot load 'hexplore bench latency'" in err and "Traceback" not in err
