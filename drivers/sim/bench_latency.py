@@ -30,7 +30,6 @@ by the timing helpers, never inside a stage. The command exits 0 whatever the fi
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import subprocess
@@ -46,7 +45,7 @@ from threadpoolctl import threadpool_info, threadpool_limits
 
 from drivers.vlp16.pipeline import Vlp16FrontEnd
 from drivers.vlp16.sources import Packet
-from runtime.cli import CliError
+from runtime.cli import CliError, json_dumps
 from runtime.config import load
 from runtime.control.bench import bench_dwa
 from runtime.explore.bench import bench_decisions, frontier_cell_count
@@ -141,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     print(format_table(figures))
     figures.pop("policy_model", None)              # a sentence for the table; the JSON holds numbers (and machine)
     if args.json is not None:
-        args.json.write_text(json.dumps(figures, indent=1) + "\n")
+        args.json.write_text(json_dumps(figures, indent=1) + "\n")
     return 0
 
 

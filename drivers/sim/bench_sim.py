@@ -15,12 +15,11 @@ explorer ``frontier``, seed 1. Start-up (maps, kernels from numba's cache) is no
 """
 from __future__ import annotations
 
-import json
 import os
 import time
 from pathlib import Path
 
-from runtime.cli import CliError
+from runtime.cli import CliError, json_dumps
 
 from .closed_loop import LockstepSim, RunResult, RunSpec
 from .runs import SENSORS, RunError, check_explorer, consistent, load_config
@@ -63,7 +62,7 @@ def _command(args) -> int:
     print(format_figures(figures))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(figures, indent=1) + "\n")
+        args.json.write_text(json_dumps(figures, indent=1) + "\n")
     return 0
 
 

@@ -12,7 +12,7 @@ Under the run directory:
 from __future__ import annotations
 
 import csv
-import json
+from runtime.cli import json_dumps
 from pathlib import Path
 
 import cv2
@@ -109,10 +109,10 @@ def write_run(out_dir: Path, truth: MapFile, tri: np.ndarray, geometry: GridGeom
     cv2.imwrite(str(out_dir / "trajectory.png"), draw_trajectory(truth, map_png, np.asarray(trajectory)[:, 1:3]))
     summary = {**{k: summary[k] for k in SUMMARY_KEYS if k in summary},
                **{k: v for k, v in summary.items() if k not in SUMMARY_KEYS}}
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=False) + "\n")
+    (out_dir / "summary.json").write_text(json_dumps(summary, indent=1, sort_keys=False) + "\n")
     if curve is not None:       # (path length m, coverage) samples: the run's coverage-vs-distance curve
         rounded = [(round(d, 3), round(c, 5)) for d, c in curve]
-        (out_dir / "coverage_curve.json").write_text(json.dumps(rounded) + "\n")
+        (out_dir / "coverage_curve.json").write_text(json_dumps(rounded) + "\n")
     return summary
 
 

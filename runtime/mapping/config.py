@@ -124,6 +124,13 @@ class MappingConfig:
     def __post_init__(self) -> None:
         for name in ("resolution_m", "initial_size_m", "grow_margin_m"):
             positive(name, getattr(self, name))
+        # a grid must fit in memory and its cells must resolve the robot: 1 mm .. 1 m cells, at most 100k cells a
+        # side (a finite but absurd value would otherwise reach the numba kernels)
+        if not 0.001 <= self.resolution_m <= 1.0:
+            raise ValueError(f"resolution_m must be in [0.001, 1.0] m (got {self.resolution_m})")
+        for name in ("initial_size_m", "grow_margin_m"):
+            if getattr(self, name) / self.resolution_m > 100_000:
+                raise ValueError(f"{name} is more than 100,000 cells ({getattr(self, name)} m at {self.resolution_m} m)")
         if self.reach_coarsen not in (1, 2):
             raise ValueError("reach_coarsen must be 1 or 2")
         if self.inflation_margin_m < 0:
