@@ -16,7 +16,7 @@ Everything the robot runs is the runtime's own code, driven faster than real tim
 Reward: ``entropy_per_bit * (-dH) - path_per_m * path - turn_per_rad * |dheading| (+ completion_bonus)``, with
 ``dH`` the log-odds grid's entropy change in bits over the step's own scans. An invalid action costs
 ``invalid_penalty`` and does not move the robot. Termination: ``target_coverage`` of the observable free cells
-(``drivers.sim.observable``) known free, or no frontier left; truncation at ``max_path_m`` travelled or
+(``drivers.sim.harness.observable``) known free, or no frontier left; truncation at ``max_path_m`` travelled or
 ``max_steps`` steps. Deterministic for a seed: the map, the start pose and the sensor noise all come from it.
 
 The motion is idealised (the path is followed exactly; no DWA): the env's fast moves are for training only, and
@@ -33,7 +33,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from drivers.sim.observable import observable_mask, passable_clearance_m
+from drivers.sim.harness.observable import observable_mask, passable_clearance_m
 from drivers.sim.scan2d import SimScan2d
 from drivers.sim.world import World
 from runtime.app import StageTimes

@@ -6,7 +6,7 @@ import math
 import cv2
 import numpy as np
 
-from drivers.sim.observable import reachable_centres
+from drivers.sim.harness.observable import reachable_centres
 from drivers.sim.world import World
 from runtime.mapping.mapio import FREE, MapFile
 

@@ -31,8 +31,8 @@ from .config import ConfigError
 BUILTIN = (
     "runtime.commands.lidar",
     "runtime.commands.can",
-    "runtime.commands.bench",
-    "runtime.commands.bench_can",
+    "runtime.bench.commands",
+    "runtime.bench.can",
     "runtime.commands.replay",
     "runtime.commands.run",
 )

@@ -9,7 +9,7 @@ import numpy as np
 from .control import warm_up as warm_up_control
 from .control.controller import DwaController
 from .explore.base import make_explorer
-from .mapping.bench import warm_up as warm_up_mapping
+from .mapping.warm import warm_up as warm_up_mapping
 from .mapping.layers import snapshot_from_tri
 from .mapping.snapshot import FREE, UNKNOWN, GridGeometry
 from .messages import Pose2D

@@ -56,7 +56,7 @@ def test_bench_explore_writes_recomputable_files(cli, tmp_path):
 
 
 def test_aggregate_counts_only_maps_that_allow_the_target():
-    from drivers.sim.bench_explore import aggregate
+    from runtime.bench.explore_sweep import aggregate
     row = dict(explorer="x", coverage=0.96, distance_to_target_m=10.0, decision_ms_p50=1.0, decision_ms_p99=2.0,
                collisions=0, false_free_fraction=0.01, termination="no_frontier")
     rows = [dict(row, observable_fraction=1.0), dict(row, observable_fraction=0.9, coverage=0.89,

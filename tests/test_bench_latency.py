@@ -1,4 +1,4 @@
-"""`hexplore bench latency` and its committed scene (tests/fixtures/bench_scene).
+"""`hexplore bench latency` and its committed scene (runtime/bench/scene, package data).
 
 The committed scene is checked for what the bench promises about it (800 x 800, collision-free trajectory, about
 half explored with >= 3,000 frontier cells, reproducible from the dev map); the command is run end to end on a
@@ -22,11 +22,11 @@ import numpy as np
 import pytest
 
 from conftest import FIXTURES, REPO, assert_clean_error, run_cli
-from drivers.sim import bench_latency as bl
+from runtime.bench import latency as bl
 from runtime.mapping.mapio import FREE, OCCUPIED, save_map
 from runtime.robot import RobotGeometry
 
-SCENE = FIXTURES / "bench_scene"
+SCENE = REPO / "runtime" / "bench" / "scene"
 DEV_MAPS = REPO.parent / "shared" / "maps" / "dev"
 CHECKER = REPO.parent / "shared" / "tools" / "check_latency.py"
 TARGETS = ("map_update_ms_p99<=3", "rescue_ms_p99<=10", "rescue_ms_p50/explore_lite_ms_p50<=0.3",

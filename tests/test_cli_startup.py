@@ -72,7 +72,8 @@ def test_lazy_commands_show_their_own_help(capsys, argv, flag):
 
 def test_lazy_commands_dispatch_to_their_handlers():
     parser = cli.build_parser()
-    from drivers.sim import bench_latency, bench_sim, devices, maps_import
+    from drivers.sim import devices, maps_import
+    from runtime.bench import latency as bench_latency, sim_speed as bench_sim
     cases = [(["bench", "latency", "--reps", "3"], bench_latency._command),
              (["bench", "sim", "--max-sim-s", "2"], bench_sim._command),
              (["maps", "import", "--out", "x", "--dungeon", "a.png"], maps_import._command),
@@ -136,7 +137,7 @@ def _result(control_hz):
 
 
 def test_a_realtime_run_that_fell_behind_says_so():
-    from drivers.sim.commands import kept_up
+    from drivers.sim.harness.commands import kept_up
     assert kept_up(_result(19.7), 4.0) is None
     assert kept_up(_result(None), 4.0) is None
     line = kept_up(_result(2.5), 50.0)
@@ -217,7 +218,7 @@ def test_a_realtime_run_far_beyond_the_machine_exits_1():
 
 
 def test_a_lazy_command_that_cannot_load_is_one_line(monkeypatch, capsys):
-    monkeypatch.setitem(sys.modules, "drivers.sim.bench_latency", None)      # its import fails
+    monkeypatch.setitem(sys.modules, "runtime.bench.latency", None)      # its import fails
     monkeypatch.delenv("HEXPLORE_DEBUG", raising=False)
     with pytest.raises(SystemExit) as exc:
         cli.main(["bench", "latency", "--reps", "1"])

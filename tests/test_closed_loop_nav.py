@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drivers.sim.closed_loop import LockstepSim, RunSpec
+from drivers.sim.harness.lockstep import LockstepSim, RunSpec
 from drivers.sim.sim_config import SimSensorConfig
 from drivers.sim.world import World
 from runtime.mapping.mapio import FREE, OCCUPIED, save_map

@@ -5,7 +5,7 @@ import dataclasses
 import re
 import tomllib
 
-from drivers.sim.runs import load_config
+from drivers.sim.harness.runs import load_config
 from runtime.explore.config import ExploreConfig
 from runtime.settings import Settings, load_settings
 from tests.conftest import REPO

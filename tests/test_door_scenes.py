@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from door_scenes import TRUTH_RES_M, DoorScene, widths_m
-from drivers.sim.closed_loop import LockstepSim, RunSpec
+from drivers.sim.harness.lockstep import LockstepSim, RunSpec
 from drivers.sim.sim_config import SimSensorConfig
 from runtime.mapping.mapio import FREE, load_map
 from runtime.settings import Settings
@@ -71,7 +71,7 @@ def test_the_sweep_covers_060_to_080_in_2_cm_steps():
 def test_observable_fraction_counts_exactly_the_doors_of_the_passable_width(tmp_path, layout):
     """One value (RobotGeometry.passable_width_m) says which openings count: a 0.66 m door opens the far room to
     the benchmark's ceiling, a 0.64 m one does not (the old inscribed + margin rule, 0.62 m, counted both)."""
-    from drivers.sim.observable import observable_fraction, passable_clearance_m, reachable_centres
+    from drivers.sim.harness.observable import observable_fraction, passable_clearance_m, reachable_centres
     from runtime.robot import RobotGeometry
     clearance = passable_clearance_m(RobotGeometry(), 0.02)
     assert clearance == pytest.approx(0.33)

@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from door_scenes import DoorScene, widths_m
-from drivers.sim.closed_loop import LockstepSim, RunSpec
+from drivers.sim.harness.lockstep import LockstepSim, RunSpec
 from drivers.sim.sim_config import SimSensorConfig
 from runtime.settings import Settings
 

@@ -8,7 +8,7 @@ import numpy as np
 from test_explore_scenes import load
 
 from runtime.explore import warm_up
-from runtime.explore.bench import (bench_decisions, bench_explore_lite, bench_rescue, explore_lite_call,
+from runtime.bench.explore import (bench_decisions, bench_explore_lite, bench_rescue, explore_lite_call,
                                    frontier_cell_count, rescue_call, single_thread)
 from runtime.messages import Goal
 

@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 
 from drivers.scout import codec as c
-from drivers.sim import closed_loop
-from drivers.sim.closed_loop import LockstepSim, RunSpec, ScanQueue
+from drivers.sim.harness import lockstep as closed_loop
+from drivers.sim.harness.lockstep import LockstepSim, RunSpec, ScanQueue
 from drivers.sim.sim_config import SimSensorConfig
 from drivers.sim.vlp16 import SimVlp16
 from runtime.app import Runtime

@@ -29,7 +29,7 @@ import pytest
 
 from drivers.scout import codec as c
 from drivers.scout.bus import open_bus
-from drivers.sim.realtime import free_udp_port, random_group
+from drivers.sim.harness.realtime import free_udp_port, random_group
 from drivers.vlp16.sources import UdpSource
 from runtime import recording
 from runtime.clock import MonotonicClock

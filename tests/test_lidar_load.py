@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from drivers.vlp16.load import looped_payloads, run_load
+from runtime.bench.ingest import looped_payloads, run_load
 from tests.conftest import FIXTURES
 
 DUAL = FIXTURES / "vlp16" / "floriantimm_vlp16_dual.pcap"

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from runtime.mapping.bench import MapBenchScene, bench_map_update, information_gain, warm_up
+from runtime.bench.mapping import MapBenchScene, bench_map_update, information_gain, warm_up
 from runtime.mapping.mapio import OCCUPIED
 
 from mapping_scenes import Truth, constant_velocity, odometry, revolution
@@ -52,7 +52,7 @@ def test_bench_refuses_a_scene_with_nothing_to_time():
 
 def test_semi_maps_only_what_returned():
     scans, odo = drive_scene(3)
-    from runtime.mapping.bench import full_pose_buffer
+    from runtime.bench.mapping import full_pose_buffer
     from runtime.mapping.config import MappingConfig
     from runtime.mapping.stage import MapStage
     stage = MapStage(MappingConfig(mode="semi"))

@@ -217,8 +217,8 @@ def test_cli_errors_are_one_line(cli, tmp_path):
 
 
 def test_simulator_runs_on_an_imported_map(tmp_path, capsys):
-    from drivers.sim.closed_loop import LockstepSim, RunSpec
-    from drivers.sim.runs import consistent, load_config
+    from drivers.sim.harness.lockstep import LockstepSim, RunSpec
+    from drivers.sim.harness.runs import consistent, load_config
     free = room(top=60, left=60, rows=160, cols=240)
     free[140:220, 200:204] = False                                 # a wall with a gap, so it is not one box
     dungeon_png(tmp_path / "train" / "8.png", free, (100, 100))

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from door_scenes import DoorScene
-from drivers.sim.closed_loop import LockstepSim, RunSpec
+from drivers.sim.harness.lockstep import LockstepSim, RunSpec
 from drivers.sim.sim_config import SimSensorConfig
 from runtime.control.footprint import ObstacleWindow
 from runtime.control.passage import Barrier, PassageConfig, disc_radius_m, find_barrier, passes_near

@@ -5,11 +5,11 @@ import math
 
 import numpy as np
 
-from runtime.control.bench import bench_dwa, bench_poses
+from runtime.bench.control import bench_dwa, bench_poses
 from runtime.mapping.layers import snapshot_from_tri
 from runtime.mapping.snapshot import FREE, OCCUPIED, UNKNOWN, GridGeometry
 from runtime.planning import plan
-from runtime.planning.bench import across_scene_query, bench_astar
+from runtime.bench.planning import across_scene_query, bench_astar
 
 RES = 0.05
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from drivers.sim import bench_latency as bl
+from runtime.bench import latency as bl
 from runtime.explore.config import ExploreConfig
 from runtime.mapping.layers import snapshot_from_tri
 from runtime.mapping.snapshot import FREE, UNKNOWN, GridGeometry

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.sim.closed_loop import LockstepSim, RunSpec
+from drivers.sim.harness.lockstep import LockstepSim, RunSpec
 from drivers.sim.sim_config import SimSensorConfig
 from runtime.policy.actions import action_table
 from runtime.policy.config import PolicyConfig

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from drivers.sim.realtime import free_udp_port, random_group
-from drivers.sim.run_output import coverage, place_in_map
+from drivers.sim.harness.realtime import free_udp_port, random_group
+from drivers.sim.harness.outputs import coverage, place_in_map
 from runtime.mapping.grid_io import load_grid
 from runtime.mapping.mapio import load_map
 from tests.conftest import FIXTURES, REPO

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.sim.run_output import coverage, false_free_fraction, place_in_map, write_run
+from drivers.sim.harness.outputs import coverage, false_free_fraction, place_in_map, write_run
 from runtime.mapping.mapio import FREE, OCCUPIED, UNKNOWN, MapFile
 from runtime.mapping.snapshot import GridGeometry
 

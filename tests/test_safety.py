@@ -578,7 +578,7 @@ def test_defaults_and_the_robot_toml_table():
 
 
 def test_sim_toml_autostarts():
-    from drivers.sim.runs import load_config
+    from drivers.sim.harness.runs import load_config
     settings, _ = load_config(REPO / "configs" / "sim.toml")
     assert settings.safety.autostart is True
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import csv
 import json
 import re
+import subprocess
+import sys
 
 import cv2
 import numpy as np
@@ -56,7 +58,7 @@ def test_sim_out_files_follow_the_contract(cli, tmp_path):
 
 
 def test_lockstep_run_is_deterministic_for_a_seed(tmp_path):
-    from drivers.sim.closed_loop import LockstepSim, RunSpec
+    from drivers.sim.harness.lockstep import LockstepSim, RunSpec
     from drivers.sim.sim_config import SimSensorConfig
     from runtime.settings import Settings
 
@@ -104,9 +106,12 @@ def test_unknown_explorer_fails_in_one_line(cli):
 
 
 def test_runtime_never_imports_the_simulator():
+    """The robot's code (runtime/, except runtime/bench/: the benchmarks drive the simulator) never imports the
+    simulator; nothing in runtime/ imports torch."""
     import ast
     offenders = []
     for path in (REPO / "runtime").rglob("*.py"):
+        bench = path.relative_to(REPO).parts[:2] == ("runtime", "bench")
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):
             names = []
@@ -118,14 +123,24 @@ def test_runtime_never_imports_the_simulator():
                 if re.fullmatch(r"(drivers\.sim|torch)[\w.:]*", node.value):   # importlib-style module strings
                     names = [node.value]
             offenders += [f"{path.relative_to(REPO)}: {n}" for n in names
-                          if n == "drivers.sim" or n.startswith(("drivers.sim.", "drivers.sim:", "torch"))]
+                          if n.startswith("torch") or not bench and (
+                              n == "drivers.sim" or n.startswith(("drivers.sim.", "drivers.sim:")))]
     assert offenders == []
+
+
+def test_the_robot_process_loads_neither_the_simulator_nor_torch():
+    """What ``hexplore run`` and ``hexplore replay`` import, in a fresh interpreter."""
+    code = ("import sys, runtime.robot_run, runtime.live, runtime.run_report, runtime.replay, runtime.warmup; "
+            "print(sorted(m for m in sys.modules if m.startswith(('drivers.sim', 'torch'))))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
 
 
 def test_runtime_holds_no_ground_truth():
     """Walk everything reachable from the lock-step run's Runtime: no World, no truth MapFile, no truth array."""
     import gc
-    from drivers.sim.closed_loop import LockstepSim, RunSpec
+    from drivers.sim.harness.lockstep import LockstepSim, RunSpec
     from drivers.sim.sim_config import SimSensorConfig
     from drivers.sim.world import World
     from runtime.mapping.mapio import MapFile

@@ -20,12 +20,12 @@ from hypothesis import given, settings as hsettings, strategies as st
 
 from drivers.scout.config import BaseConfig, BusConfig
 from drivers.scout.driver import ScoutBaseDriver
-from drivers.sim.closed_loop import RunSpec
+from drivers.sim.harness.lockstep import RunSpec
 from drivers.sim.devices import read_truth
-from drivers.sim.realtime import (DevicesError, RealtimeOptions, RealtimeSim, clip_trajectory, free_udp_port,
+from drivers.sim.harness.realtime import (DevicesError, RealtimeOptions, RealtimeSim, clip_trajectory, free_udp_port,
                                   random_group)
-from drivers.sim.run_output import place_in_map
-from drivers.sim.runs import consistent
+from drivers.sim.harness.outputs import place_in_map
+from drivers.sim.harness.runs import consistent
 from drivers.sim.scan_link import LinkError, LinkReceiver, LinkSender, decode, encode_pose, encode_scan
 from drivers.sim.sim_config import SimSensorConfig
 from drivers.vlp16.pipeline import Vlp16FrontEnd

@@ -43,7 +43,7 @@ def test_wheel_contains_the_models_and_entry_points(wheel):
         eps = next(z.read(n).decode() for n in names if n.endswith(".dist-info/entry_points.txt"))
     assert MODEL in names and shipped == (REPO / MODEL).read_bytes()
     assert "export/commands.py" in names and "runtime/policy/model_meta.py" in names
-    assert "train = export.commands:register" in eps and "sim = drivers.sim.commands:register" in eps
+    assert "train = export.commands:register" in eps and "sim = drivers.sim.harness.commands:register" in eps
 
 
 DECIDE = r"""

@@ -113,8 +113,13 @@ def test_replay_command_sends_to_a_loopback_port():
 
 
 def test_bench_lidar_prints_ours_and_the_peer():
+    # no capture given: 2 s of the simulated sensor's strongest-return packets, generated (~754 packets/s)
     proc = run_cli("bench", "lidar", "--repeats", "2", "--json")
     assert proc.returncode == 0, proc.stderr
+    r = json.loads(proc.stdout)
+    assert r["batch_packets"] in (75, 76) and 1500 <= r["data_packets"] <= 1510
+    proc = run_cli("bench", "lidar", str(FIXTURES / "vlp16" / "opendlv_vlp16_sampleshort_strongest.pcap"),
+                   "--repeats", "2", "--json")
     r = json.loads(proc.stdout)
     assert r["batch_packets"] in (75, 76) and r["data_packets"] == 291
     names = [(row["decoder"], row["batch"]) for row in r["rows"]]

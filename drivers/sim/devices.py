@@ -40,11 +40,10 @@ from runtime.frames import Transform2D
 from runtime.messages import PlanarScan, Pose2D
 from runtime.robot import RobotGeometry
 
-from .closed_loop import SIM_EPOCH_S
 from .scan2d import SimScan2d
 from .scan_link import LinkSender
 from .scout_base import SimBaseConfig, SimulatedScoutBase
-from .sim_config import SimSensorConfig
+from .sim_config import SIM_EPOCH_S, SimSensorConfig
 from .vlp16 import SimVlp16
 from .world import World
 

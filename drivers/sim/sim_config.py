@@ -16,6 +16,8 @@ from .raycast import RangeModel
 __all__ = ["MountConfig", "RangeModel", "Scan2dConfig", "SimSensorConfig", "Vlp16SimConfig", "WorldConfig"]
 
 
+SIM_EPOCH_S = 1_765_600_000.0     # sim time 0 as a Unix time, for recordings (2025-12-13T04:26:40Z)
+
 @dataclass(frozen=True)
 class WorldConfig:
     """Walls are prisms of this height on a flat floor; the paper's simulated walls are 2 m. A move into a wall is

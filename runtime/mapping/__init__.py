@@ -10,7 +10,7 @@ _EXPORTS = {
     "MappingConfig": "config",
     "MapStage": "stage",
     "PoseBuffer": "pose_buffer",
-    "warm_up": "bench",
+    "warm_up": "warm",
 }
 
 

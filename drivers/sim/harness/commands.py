@@ -52,10 +52,10 @@ def register(commands) -> None:
     b.add_argument("--json", type=Path, metavar="FILE", help="all summaries as {rows, args}")
     b.add_argument("--jobs", type=positive_int, default=1, help="runs in parallel (processes; default 1)")
     commands.lazy("bench", "latency", "latency of map update, rescue, explore_lite, A* and DWA on the committed "
-                  "bench scene, every library on one thread", "drivers.sim.bench_latency", "register_bench_latency",
+                  "bench scene, every library on one thread", "runtime.bench.latency", "register_bench_latency",
                   group_help="benchmarks (print numbers)")
     commands.lazy("bench", "sim", "one whole lock-step run: sim seconds / wall seconds and the per-stage table",
-                  "drivers.sim.bench_sim", "register_bench_sim", group_help="benchmarks (print numbers)")
+                  "runtime.bench.sim_speed", "register_bench_sim", group_help="benchmarks (print numbers)")
     commands.lazy("maps", "import", "convert downloaded DungeonMaps PNGs / HouseExpo JSON plans into map YAML + PNG "
                   "with a start pose", "drivers.sim.maps_import", "register_maps", group_help="map data sets")
 
@@ -66,7 +66,7 @@ def register(commands) -> None:
 
 
 def _declare_devices(d: argparse.ArgumentParser) -> None:
-    from .devices import add_devices_arguments, run_devices
+    from drivers.sim.devices import add_devices_arguments, run_devices
     add_devices_arguments(d)
     d.set_defaults(handler=run_devices)
 
@@ -96,7 +96,7 @@ def _slip(text: str) -> float:
 
 
 def _spec(args, map_yaml: Path, explorer: str):
-    from .closed_loop import RunSpec
+    from drivers.sim.harness.lockstep import RunSpec
     if args.speed <= 0 or args.max_distance <= 0 or args.max_sim_s <= 0 or not 0 < args.target <= 1:
         raise CliError("--speed, --max-distance and --max-sim-s must be > 0 and --target in (0, 1]")
     return RunSpec(map_yaml=map_yaml, explorer=explorer, seed=args.seed, localization=args.localization,
@@ -139,7 +139,7 @@ def _sim(args) -> int:
 
 
 def _run_sim(args) -> int:
-    from .runs import RunError, RunOptions, check_explorer, load_config, run_once, with_model, write_outputs
+    from drivers.sim.harness.runs import RunError, RunOptions, check_explorer, load_config, run_once, with_model, write_outputs
     if args.map is None:
         raise CliError("sim: --map MAP.yaml is required")
     _check_map(args.map)
@@ -192,8 +192,8 @@ def _demo(args) -> int:
 
 
 def _bench_explore(args) -> int:
-    from .bench_explore import run_bench
-    from .runs import RunError, check_explorer, load_config, with_model
+    from runtime.bench.explore_sweep import run_bench
+    from drivers.sim.harness.runs import RunError, check_explorer, load_config, with_model
     maps = _expand_maps(args.maps)
     settings = with_model(load_config(args.config)[0], args.model)
     for name in args.explorer:

@@ -1,7 +1,7 @@
 """`hexplore bench ...` commands that live in the runtime (the simulator adds its own through its entry point)."""
 from __future__ import annotations
 
-from ..cli import CliError, json_dumps, positive_float, positive_int
+from runtime.cli import CliError, json_dumps, positive_float, positive_int
 
 
 def register(commands) -> None:
@@ -16,19 +16,25 @@ def register(commands) -> None:
     p = commands.command("bench", "ingest", "lidar ingest under load: a capture looped at N x real time over loopback "
                          "UDP into the runtime's ingest thread; packets dropped (sent - received + SO_RXQ_OVFL)",
                          _ingest)
-    p.add_argument("capture", nargs="?", metavar="CAPTURE", help="default: the bundled dual-return capture")
+    p.add_argument("capture", nargs="?", metavar="CAPTURE",
+                   help="default: 2 s of dual-return packets from the simulated VLP-16 (generated)")
     p.add_argument("--speed", type=positive_float, default=2.0, help="times the capture's own rate (default 2)")
     p.add_argument("--seconds", type=positive_float, default=10.0, help="how long to send (wall s, default 10)")
     p.add_argument("--json", action="store_true", help="print the numbers as JSON")
 
 
 def _lidar(args) -> int:
-    from drivers.vlp16.bench import bundled_capture, format_report, run_bench
+    import tempfile
+    from pathlib import Path
+
     from drivers.vlp16.pcap import PcapError
-    path = args.capture or bundled_capture()
-    if path is None:
-        raise CliError("no bundled capture found (not running from a checkout): pass one, "
-                       "hexplore bench lidar CAPTURE")
+    from runtime.bench.captures import generated_capture
+    from runtime.bench.lidar import format_report, run_bench
+    if args.capture is None:
+        with tempfile.TemporaryDirectory(prefix="hexplore-bench-") as tmp:
+            args.capture = str(generated_capture(Path(tmp) / "generated_strongest.pcap", "strongest", 2.0))
+            return _lidar(args)
+    path = args.capture
     if args.repeats < 1 or (args.batch is not None and args.batch < 1):
         raise CliError("--repeats and --batch must be >= 1")
     try:
@@ -44,14 +50,19 @@ def _lidar(args) -> int:
 
 
 def _ingest(args) -> int:
+    import tempfile
     from pathlib import Path
 
-    from drivers.vlp16.bench import bundled_capture
-    from drivers.vlp16.load import run_load
     from drivers.vlp16.pcap import PcapError
-    path = args.capture or (bundled_capture() and Path(bundled_capture()).with_name("floriantimm_vlp16_dual.pcap"))
-    if not path or not Path(path).exists():
-        raise CliError("no bundled capture found (not running from a checkout): pass one, hexplore bench ingest CAPTURE")
+    from runtime.bench.captures import generated_capture
+    from runtime.bench.ingest import run_load
+    if args.capture is None:
+        with tempfile.TemporaryDirectory(prefix="hexplore-bench-") as tmp:
+            args.capture = str(generated_capture(Path(tmp) / "generated_dual.pcap", "dual", 2.0))
+            return _ingest(args)
+    path = args.capture
+    if not Path(path).exists():
+        raise CliError(f"{path}: no such file")
     try:
         result = run_load(Path(path), args.speed, args.seconds).as_dict()
     except (PcapError, ValueError) as exc:

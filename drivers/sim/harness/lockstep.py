@@ -31,15 +31,14 @@ from runtime.messages import PlanarScan, Pose2D
 from runtime.settings import Settings
 from runtime.warmup import warm_up
 
-from .recording import RecordingBus
-from .run_output import coverage, map_placement
-from .scan2d import SimScan2d
-from .scout_base import SimBaseConfig, SimulatedScoutBase
-from .sim_config import SimSensorConfig
-from .vlp16 import SimVlp16
-from .world import World
+from drivers.sim.harness.recording import RecordingBus
+from drivers.sim.harness.outputs import coverage, map_placement
+from drivers.sim.scan2d import SimScan2d
+from drivers.sim.scout_base import SimBaseConfig, SimulatedScoutBase
+from drivers.sim.sim_config import SIM_EPOCH_S, SimSensorConfig
+from drivers.sim.vlp16 import SimVlp16
+from drivers.sim.world import World
 
-SIM_EPOCH_S = 1_765_600_000.0     # sim time 0 as a Unix time, for recordings (2025-12-13T04:26:40Z)
 
 
 @dataclass(frozen=True)

@@ -18,11 +18,11 @@ from pathlib import Path
 
 from runtime.clock import MonotonicClock
 
-from .config import Vlp16Config
-from .packets import DATA_PORT
-from .pipeline import Vlp16FrontEnd
-from .replay import load_capture
-from .sources import UdpSource
+from drivers.vlp16.config import Vlp16Config
+from drivers.vlp16.packets import DATA_PORT
+from drivers.vlp16.pipeline import Vlp16FrontEnd
+from drivers.vlp16.replay import load_capture
+from drivers.vlp16.sources import UdpSource
 
 _TOH_OFFSET = 1200
 _HOUR_US = 3_600_000_000

@@ -17,12 +17,12 @@ One flat JSON object of numbers (``<name>_p50``, ``<name>_p99``, ``<name>_n``, m
 plus ``machine``, ``threads``, the scene's frontier cells and explored fraction, and the information gain of full
 vs semi mapping along the same trajectory (``full_known_cells_per_m``, ``semi_known_cells_per_m``).
 
-The scene (default ``tests/fixtures/bench_scene``, see its SOURCE.md) is a ground truth, a trajectory and
+The scene (default ``runtime/bench/scene``, see its SOURCE.md) is a ground truth, a trajectory and
 ``scene.toml``. Revolutions are regenerated from the truth by the seeded simulator (no recording is committed);
 the last ``timed_revolutions`` of the drive are the timed map updates (cycled when ``--reps`` is larger), and the
 grid after the whole drive, about half explored, is the snapshot every decision is timed on.
 
-Every library runs on one thread: the command re-runs itself as ``python -m drivers.sim.bench_latency`` with the
+Every library runs on one thread: the command re-runs itself as ``python -m runtime.bench.latency`` with the
 OpenMP / BLAS / numba thread variables set before anything is imported, then pins OpenCV, numba and every
 threadpoolctl pool to 1, and reports the largest pool it still finds as ``threads``. The wall clock is read only
 by the timing helpers, never inside a stage. The command exits 0 whatever the figures.
@@ -47,25 +47,24 @@ from drivers.vlp16.pipeline import Vlp16FrontEnd
 from drivers.vlp16.sources import Packet
 from runtime.cli import CliError, json_dumps
 from runtime.config import load
-from runtime.control.bench import bench_dwa
-from runtime.explore.bench import bench_decisions, frontier_cell_count
+from runtime.bench.control import bench_dwa
+from runtime.bench.explore import bench_decisions, frontier_cell_count
 from runtime.explore.config import ExploreConfig, load_explore_config
-from runtime.mapping.bench import MapBenchScene, bench_map_update, full_pose_buffer, information_gain
+from runtime.bench.mapping import MapBenchScene, bench_map_update, full_pose_buffer, information_gain
 from runtime.mapping.snapshot import FREE, GridGeometry, MapSnapshot
 from runtime.mapping.stage import MapStage
 from runtime.messages import Pose2D, Revolution
-from runtime.planning.bench import bench_astar
+from runtime.bench.planning import bench_astar
 from runtime.planning.failures import PlanningFailure
 
-from .sim_config import SimSensorConfig
-from .vlp16 import SimVlp16
-from .world import PoseHistory, World
+from drivers.sim.sim_config import SimSensorConfig
+from drivers.sim.vlp16 import SimVlp16
+from drivers.sim.world import PoseHistory, World
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
                "NUMBA_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")
-REPO = Path(__file__).resolve().parents[2]
-DEFAULT_SCENE = REPO / "tests" / "fixtures" / "bench_scene"
-DEFAULT_CONFIG = REPO / "configs" / "bench.toml"
+DEFAULT_SCENE = Path(__file__).resolve().parent / "scene"          # package data (see its SOURCE.md)
+DEFAULT_CONFIG = None        # the explorers' defaults = configs/bench.toml's values; --config FILE to change them
 STAGES = ("map_update_ms", "rescue_ms", "explore_lite_ms", "astar_ms", "dwa_ms")
 POLICY_STAGES = ("decision_ms", "policy_onnx_ms", "validity_ms", "observation_ms")
 TARGETS = {"map_update_ms": "p99 <= 3", "rescue_ms": "p99 <= 10; p50 <= 0.3 x explore_lite",
@@ -89,7 +88,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scene", type=Path, default=DEFAULT_SCENE, metavar="DIR",
                    help="scene directory holding scene.toml (default: the committed bench scene)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, metavar="FILE",
-                   help="TOML with the [explore.*] tables (default: configs/bench.toml)")
+                   help="TOML with the [explore.*] tables (default: the built-in values, which configs/bench.toml "
+                        "spells out)")
     p.add_argument("--model", type=Path, metavar="FILE.onnx",
                    help="the DQN model timed as decision_ms / policy_onnx_ms (default: the config's, i.e. "
                         "runtime/models/hexplore_dqn.onnx)")
@@ -99,8 +99,9 @@ def _command(args) -> int:
     """Re-run in a fresh interpreter whose thread variables are set before numpy, OpenCV or numba load."""
     check_arguments(args, CliError)
     env = dict(os.environ, **{k: "1" for k in THREAD_VARS})
-    argv = [sys.executable, "-m", "drivers.sim.bench_latency", "--reps", str(args.reps), "--scene", str(args.scene),
-            "--config", str(args.config)]
+    argv = [sys.executable, "-m", "runtime.bench.latency", "--reps", str(args.reps), "--scene", str(args.scene)]
+    if args.config is not None:
+        argv += ["--config", str(args.config)]
     if args.json is not None:
         argv += ["--json", str(args.json)]
     if args.model is not None:
@@ -113,20 +114,20 @@ def check_arguments(args, error: type[Exception]) -> None:
         raise error(f"--reps must be >= 1 (got {args.reps})")
     if not (args.scene / "scene.toml").is_file():
         raise error(f"{args.scene}: not a bench scene (no scene.toml)")
-    if not args.config.is_file():
+    if args.config is not None and not args.config.is_file():
         raise error(f"{args.config}: no such file")
     if args.json is not None and not args.json.resolve().parent.is_dir():
         raise error(f"{args.json.parent}: no such directory")
 
 
 def main(argv: list[str] | None = None) -> int:
-    """The child process (``python -m drivers.sim.bench_latency``, same arguments)."""
+    """The child process (``python -m runtime.bench.latency``, same arguments)."""
     parser = argparse.ArgumentParser(prog="hexplore bench latency")
     add_arguments(parser)
     args = parser.parse_args(argv)
     try:
         check_arguments(args, ValueError)
-        figures = run(args.scene, args.reps, load_explore_config(args.config),
+        figures = run(args.scene, args.reps, (ExploreConfig() if args.config is None else load_explore_config(args.config)),
                       model=str(args.model) if args.model is not None else None)
     except (ValueError, OSError, PlanningFailure) as exc:     # ConfigError, MapFileError are ValueErrors
         print(f"hexplore: error: {' '.join(str(exc).split())}", file=sys.stderr)
@@ -296,7 +297,7 @@ def run(scene_dir: Path, reps: int, explore: ExploreConfig | None = None, model:
 
 def policy_figures(snapshot: MapSnapshot, reps: int, explore: ExploreConfig | None, model: str | None) -> dict:
     """decision_ms / policy_onnx_ms (when the model is usable), validity_ms and observation_ms."""
-    from runtime.policy.bench import bench_policy, bench_validity
+    from runtime.bench.policy import bench_policy, bench_validity
     from runtime.policy.model_meta import ModelRefused
     fig: dict = {}
     for name, ms in bench_validity(snapshot, reps, config=explore).items():

@@ -51,13 +51,13 @@ from runtime.frames import Transform2D
 from runtime.settings import Settings
 from runtime.warmup import warm_up
 
-from .closed_loop import SIM_EPOCH_S, Recorder, RunResult, RunSpec, simulator_settings
-from .devices import read_truth
-from .recording import RecordingBus
-from .run_output import coverage, place_in_map
-from .scan_link import LinkReceiver
-from .sim_config import SimSensorConfig
-from .world import Collision, World
+from drivers.sim.harness.lockstep import SIM_EPOCH_S, Recorder, RunResult, RunSpec, simulator_settings
+from drivers.sim.devices import read_truth
+from drivers.sim.harness.recording import RecordingBus
+from drivers.sim.harness.outputs import coverage, place_in_map
+from drivers.sim.scan_link import LinkReceiver
+from drivers.sim.sim_config import SimSensorConfig
+from drivers.sim.world import Collision, World
 
 _TOH_PERIOD_US = {0x37: 1327.104, 0x39: 663.552}     # packet period by return mode (strongest, dual)
 

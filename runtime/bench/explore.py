@@ -16,10 +16,10 @@ from typing import Callable, Iterator
 import cv2
 import numpy as np
 
-from ..mapping.snapshot import MapSnapshot
-from .config import ExploreConfig
-from .explore_lite import ExploreLiteExplorer
-from .frontier import FrontierExplorer
+from runtime.mapping.snapshot import MapSnapshot
+from runtime.explore.config import ExploreConfig
+from runtime.explore.explore_lite import ExploreLiteExplorer
+from runtime.explore.frontier import FrontierExplorer
 
 
 @contextmanager
@@ -90,6 +90,6 @@ def bench_explore_lite(snapshot: MapSnapshot, reps: int = 200, warmup: int = 20,
 
 def frontier_cell_count(snapshot: MapSnapshot) -> int:
     """Frontier cells of a scene as the bench states them (free cells next to unknown ones, 8-neighbourhood)."""
-    from ..mapping.snapshot import FREE, UNKNOWN
+    from runtime.mapping.snapshot import FREE, UNKNOWN
     near = cv2.dilate(cv2.compare(snapshot.tri, UNKNOWN, cv2.CMP_EQ), np.ones((3, 3), np.uint8))
     return int(cv2.countNonZero(cv2.bitwise_and(cv2.compare(snapshot.tri, FREE, cv2.CMP_EQ), near)))

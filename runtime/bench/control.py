@@ -12,13 +12,13 @@ import time
 
 import numpy as np
 
-from ..mapping.snapshot import MapSnapshot
-from ..messages import Path, Pose2D
-from ..robot import RobotGeometry
-from .config import ControllerConfig
-from .controller import DwaController
-from .footprint import warm_up
-from .local_path import resample
+from runtime.mapping.snapshot import MapSnapshot
+from runtime.messages import Path, Pose2D
+from runtime.robot import RobotGeometry
+from runtime.control.config import ControllerConfig
+from runtime.control.controller import DwaController
+from runtime.control.footprint import warm_up
+from runtime.control.local_path import resample
 
 BENCH_SPEED_MPS = 0.6
 
@@ -36,8 +36,8 @@ def bench_poses(path: Path, n: int) -> list[Pose2D]:
 def bench_dwa(snapshot: MapSnapshot, reps: int = 200, path: Path | None = None,
               config: ControllerConfig | None = None, robot: RobotGeometry | None = None) -> list[float]:
     """Milliseconds per controller cycle, ``reps`` of them at poses along ``path`` (default: across the scene)."""
-    from ..planning.bench import across_scene_query
-    from ..planning import plan, warm_up as planning_warm_up
+    from runtime.bench.planning import across_scene_query
+    from runtime.planning import plan, warm_up as planning_warm_up
     warm_up()
     if path is None:
         planning_warm_up()

@@ -88,7 +88,7 @@ class _Client:
 
 
 def _start_responder(port: int, total: int) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "runtime.commands.bench_can", "--responder", str(port), str(total)]
+    cmd = [sys.executable, "-m", "runtime.bench.can", "--responder", str(port), str(total)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     ready, _, _ = select.select([proc.stdout], [], [], 30.0)
     line = proc.stdout.readline() if ready else ""

@@ -15,9 +15,9 @@ from pathlib import Path
 
 from runtime.cli import CliError
 
-from .closed_loop import RunSpec
-from .run_output import draw_coverage_curves
-from .runs import RunOptions, load_config, run_once, with_model, write_outputs
+from drivers.sim.harness.lockstep import RunSpec
+from drivers.sim.harness.outputs import draw_coverage_curves
+from drivers.sim.harness.runs import RunOptions, load_config, run_once, with_model, write_outputs
 
 
 def _one(map_yaml: str, explorer: str, opts: dict) -> dict:

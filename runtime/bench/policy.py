@@ -17,11 +17,11 @@ from typing import Callable
 
 import numpy as np
 
-from ..explore.config import ExploreConfig
-from ..mapping.snapshot import MapSnapshot
-from .explorer import PolicyExplorer
-from .validity import action_validity
-from .validity import warm_up as warm_up_validity
+from runtime.explore.config import ExploreConfig
+from runtime.mapping.snapshot import MapSnapshot
+from runtime.policy.explorer import PolicyExplorer
+from runtime.policy.validity import action_validity
+from runtime.policy.validity import warm_up as warm_up_validity
 
 CPU_ONLY = ("CPUExecutionProvider",)
 
@@ -40,8 +40,8 @@ def _times(fn: Callable[[], object], reps: int, warmup: int) -> np.ndarray:
 def bench_validity(snapshot: MapSnapshot, reps: int = 200, warmup: int = 20,
                    config: ExploreConfig | None = None) -> dict[str, np.ndarray]:
     """{"validity_ms", "observation_ms"}: the parts that need no model."""
-    from .actions import action_table
-    from .observation import ObservationBuilder, ObservationSpec
+    from runtime.policy.actions import action_table
+    from runtime.policy.observation import ObservationBuilder, ObservationSpec
     policy = (config or ExploreConfig()).policy
     warm_up_validity()
     table = action_table(policy.layout)

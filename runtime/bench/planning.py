@@ -11,9 +11,9 @@ import time
 
 import numpy as np
 
-from ..mapping.snapshot import MapSnapshot
-from .astar import AStarPlanner, warm_up
-from .config import PlannerConfig
+from runtime.mapping.snapshot import MapSnapshot
+from runtime.planning.astar import AStarPlanner, warm_up
+from runtime.planning.config import PlannerConfig
 
 
 def across_scene_query(snapshot: MapSnapshot) -> tuple[tuple[float, float], tuple[float, float]]:

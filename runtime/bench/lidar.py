@@ -15,9 +15,9 @@ from typing import Callable
 
 import numpy as np
 
-from . import packets as pk
-from .decode import Vlp16Decoder
-from .replay import load_capture
+from drivers.vlp16 import packets as pk
+from drivers.vlp16.decode import Vlp16Decoder
+from drivers.vlp16.replay import load_capture
 
 
 @dataclass(frozen=True)
@@ -27,13 +27,6 @@ class Row:
     packets: int           # packets decoded per timed pass
     median_pps: float
     best_pps: float
-
-
-def bundled_capture() -> Path | None:
-    """The fixture the benchmark uses by default, when running from a checkout."""
-    here = Path(__file__).resolve().parents[2] / "tests" / "fixtures" / "vlp16"
-    path = here / "opendlv_vlp16_sampleshort_strongest.pcap"
-    return path if path.exists() else None
 
 
 def packets_per_revolution(payloads: list[bytes]) -> int:

@@ -21,19 +21,21 @@ from pathlib import Path
 
 from runtime.cli import CliError, json_dumps
 
-from .closed_loop import LockstepSim, RunResult, RunSpec
-from .runs import SENSORS, RunError, check_explorer, consistent, load_config
+from drivers.sim.harness.lockstep import LockstepSim, RunResult, RunSpec
+from drivers.sim.harness.runs import SENSORS, RunError, check_explorer, consistent, load_config
 
-REPO = Path(__file__).resolve().parents[2]
-MEDIAN_DEV_MAP = REPO.parent / "shared" / "maps" / "dev" / "dm_train_img_312.yaml"
+def _bundled_map() -> Path:
+    from .captures import bundled_map
+    return bundled_map()
 RUNTIME_STAGES = ("can", "lidar", "map_and_decide", "control")
 
 
 def register_bench_sim(commands) -> None:
     p = commands.command("bench", "sim", "one whole lock-step run: sim seconds / wall seconds and the per-stage "
                          "table", _command, group_help="benchmarks (print numbers)")
-    p.add_argument("--map", type=Path, default=MEDIAN_DEV_MAP, metavar="MAP.yaml",
-                   help="ground-truth map with a start pose (default: the median dev map, dm_train_img_312)")
+    p.add_argument("--map", type=Path, default=None, metavar="MAP.yaml",
+                   help="ground-truth map with a start pose (default: the bundled map; the issues' figures use the "
+                        "median dev map, ../shared/maps/dev/dm_train_img_312.yaml)")
     p.add_argument("--sensor", choices=SENSORS, default="packets")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--explorer", default="frontier")
@@ -43,7 +45,9 @@ def register_bench_sim(commands) -> None:
 
 
 def _command(args) -> int:
-    from .commands import _check_map
+    from drivers.sim.harness.commands import _check_map
+    if args.map is None:
+        args.map = _bundled_map()
     if not args.max_sim_s > 0:
         raise CliError("--max-sim-s must be > 0")
     if not args.map.exists():

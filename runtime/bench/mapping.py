@@ -1,7 +1,5 @@
 """Timing and information-gain helpers for ``hexplore bench latency`` (the lead's command and committed scene).
 
-- ``warm_up()``: JIT-compiles every numba kernel of the map stage (the projection's included) (call once at start-up; with ``cache=True`` a
-  warm cache makes it ~0.1 s, a cold one ~5 s).
 - ``bench_map_update(scene, reps)``: ms per ``MapStage.step`` (one revolution: projection, pose lookup, ray update,
   entropy, inflation, reachability, and the snapshot copies), after integrating ``scene.prefill`` scans untimed.
 - ``information_gain(scans, odometry)``: full vs semi mapping along the same trajectory, known cells per metre.
@@ -17,12 +15,13 @@ from typing import Sequence
 
 import numpy as np
 
-from ..messages import PlanarScan, Pose2D, Revolution
-from ..robot import RobotGeometry
-from .config import MappingConfig
-from .pose_buffer import PoseBuffer
-from .snapshot import GridGeometry
-from .stage import MapStage
+from runtime.messages import PlanarScan, Pose2D, Revolution
+from runtime.robot import RobotGeometry
+from runtime.mapping.config import MappingConfig
+from runtime.mapping.pose_buffer import PoseBuffer
+from runtime.mapping.snapshot import GridGeometry
+from runtime.mapping.stage import MapStage
+from runtime.mapping.warm import warm_up
 
 
 @dataclass(frozen=True)
@@ -39,23 +38,6 @@ def full_pose_buffer(odometry: Sequence[Pose2D]) -> PoseBuffer:
     for p in odometry:
         buf.add(p)
     return buf
-
-
-def warm_up() -> float:
-    """Compile (or load from cache) every kernel the map stage runs, on a tiny scan; returns seconds taken."""
-    t0 = time.perf_counter()
-    stage = MapStage(MappingConfig(initial_size_m=4.0))
-    n = 16
-    angles = np.linspace(-math.pi, math.pi, n, endpoint=False)
-    ranges = np.where(np.arange(n) % 2 == 0, 1.0, np.nan)
-    scan = PlanarScan(stamp_s=0.05, angles_rad=angles, ranges_m=ranges, no_return=np.isnan(ranges), max_range_m=1.5,
-                      t_s=np.full(n, 0.05))
-    poses = full_pose_buffer([Pose2D(0.0, 0.0, 0.0, 0.0), Pose2D(0.1, 0.01, 0.0, 0.0)])
-    stage.step(scan, poses, 0.1)
-    stage.step(scan, poses, 0.1)
-    pts = np.array([1.0, 0.0, 2.0]), np.array([0.0, 1.0, 0.0]), np.array([0.5, 0.5, 0.05])
-    stage.projector.project_points(*pts, np.zeros(3), 0.1, 0.0, 0.1)      # the revolution path's kernel too
-    return time.perf_counter() - t0
 
 
 def bench_map_update(scene: MapBenchScene, reps: int = 200, config: MappingConfig | None = None,

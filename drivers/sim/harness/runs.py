@@ -12,10 +12,10 @@ from runtime.config import ConfigError, from_dict, read_toml
 from runtime.explore.base import resolve
 from runtime.settings import Settings, settings_from_dict, split
 
-from .closed_loop import LockstepSim, RunResult, RunSpec
-from .observable import observable_fraction, passable_clearance_m
-from .run_output import write_run
-from .sim_config import SimSensorConfig
+from drivers.sim.harness.lockstep import LockstepSim, RunResult, RunSpec
+from drivers.sim.harness.observable import observable_fraction, passable_clearance_m
+from drivers.sim.harness.outputs import write_run
+from drivers.sim.sim_config import SimSensorConfig
 
 MODES = ("lockstep", "realtime")
 SENSORS = ("packets", "scan2d")
@@ -76,7 +76,7 @@ def run_once(spec: RunSpec, settings: Settings, sim: SimSensorConfig, options: R
     check_explorer(spec.explorer)
     settings, sim = consistent(settings, sim, options.sensor)
     if options.mode == "realtime":
-        from .realtime import run_realtime          # the cross-process mode (child process + UDP + multicast CAN)
+        from drivers.sim.harness.realtime import run_realtime          # the cross-process mode (child process + UDP + multicast CAN)
         return run_realtime(spec, settings, sim, speed=options.speed, record_dir=options.record_dir)
     return LockstepSim(spec, settings, sim, record_dir=options.record_dir).run()
 
