@@ -30,7 +30,7 @@ def register(commands) -> None:
     t.add_argument("--no-demos", action="store_true", help="no DQfD demonstrations")
     t.add_argument("--demo-steps", type=non_negative_int, metavar="N", help="override the profile's demonstration env steps")
     t.add_argument("--pretrain-updates", type=non_negative_int, metavar="N", help="override the profile's demo pre-training")
-    t.add_argument("--maps", type=Path, metavar="DIR", help="maps folder (default ../shared/maps)")
+    t.add_argument("--maps", type=Path, metavar="DIR", help="maps folder (default $HEXPLORE_MAPS; here ../shared/maps)")
     t.add_argument("--seed", type=seed, default=0)
     t.add_argument("--eval-every", type=non_negative_int, metavar="N", help="env steps between validation runs (0: never)")
     t.add_argument("--eval-maps", type=positive_int, default=30, metavar="N", help="validation maps per evaluation")

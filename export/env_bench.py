@@ -12,15 +12,16 @@ from pathlib import Path
 import numpy as np
 
 from .env import EnvConfig, ExploreEnv
-from .env_maps import DEFAULT_MAPS
+from .env_maps import default_maps
 
-MEDIAN_MAP = DEFAULT_MAPS / "dev" / "dm_train_img_312.yaml"
+MEDIAN_MAP_NAME = "dev/dm_train_img_312.yaml"     # the median dev map, under $HEXPLORE_MAPS
 DEMO_MAP = Path(__file__).resolve().parents[1] / "drivers" / "sim" / "maps" / "dm_train_img_1605_c10.yaml"
 
 
 def bench_env(map_yaml: Path | None = None, steps: int = 300, seed: int = 0,
               config: EnvConfig | None = None) -> dict:
-    map_yaml = map_yaml or (MEDIAN_MAP if MEDIAN_MAP.exists() else DEMO_MAP)
+    median = default_maps() / MEDIAN_MAP_NAME if default_maps() is not None else None
+    map_yaml = map_yaml or (median if median is not None and median.exists() else DEMO_MAP)
     env = ExploreEnv([map_yaml], config, seed=seed)
     rng = np.random.default_rng(seed)
 

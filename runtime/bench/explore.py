@@ -1,4 +1,4 @@
-"""Timing helpers for ``hexplore bench latency`` (the lead's command calls these; they print nothing).
+"""Timing helpers for ``hexplore bench latency`` (they print nothing).
 
 ``rescue_ms`` is one full rescue decision of ours (morphology, frontier cells, groups, Mean-Shift, greedy choice
 through the goal adapter); ``explore_lite_ms`` one ``makePlan`` of the explore_lite baseline (its whole-free-space

@@ -1,4 +1,4 @@
-"""Timing and information-gain helpers for ``hexplore bench latency`` (the lead's command and committed scene).
+"""Timing and information-gain helpers for ``hexplore bench latency``.
 
 - ``bench_map_update(scene, reps)``: ms per ``MapStage.step`` (one revolution: projection, pose lookup, ray update,
   entropy, inflation, reachability, and the snapshot copies), after integrating ``scene.prefill`` scans untimed.

@@ -1,4 +1,4 @@
-"""Timing helpers for ``hexplore bench latency`` (the lead's command and committed scene): ``astar_ms``.
+"""Timing helpers for ``hexplore bench latency``: ``astar_ms``.
 
 ``across_scene_query(snapshot)`` picks the longest query the map allows: from the robot to the reachable cell with
 the largest path distance (``reach_m``), i.e. "across the scene". ``bench_astar(snapshot, reps)`` times
