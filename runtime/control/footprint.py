@@ -82,8 +82,8 @@ class ObstacleWindow:
         """The window of cells within ``radius_m`` (a square). With ``use_points`` and the snapshot's ``hits``,
         the returns replace the cells they explain: a cell holding a measured point, or the point the grid marked
         for it, is no longer a square; every cell holding measured points (of the newest revolution that put
-        points there) is those points. Cells no return explains (beyond the points' memory, unknown) stay
-        squares."""
+        points there, and any point no later revolution could see: mapping/hits.py's ``last_look``) is those
+        points. Cells no return explains (beyond the points' memory, unknown) stay squares."""
         geo = snapshot.geometry
         res = geo.resolution_m
         r = int(math.ceil(radius_m / res)) + 1
@@ -99,7 +99,7 @@ class ObstacleWindow:
         start = np.zeros(size * size + 1, dtype=np.int64)
         uv = np.empty((len(hits), 2))
         _build_window(snapshot.tri, snapshot.cost, y0, x0, bool(unknown_is_obstacle), np.float32(res), occ, cost,
-                      nxt, dist, hits.xy_m, hits.mark_xy_m, hits.rev, ox, oy, res, start, uv)
+                      nxt, dist, hits.xy_m, hits.mark_xy_m, hits.rev, hits.last_look, ox, oy, res, start, uv)
         return cls(occ=occ, dist_m=dist, origin_x_m=ox, origin_y_m=oy, resolution_m=res, next_occ=nxt, cost=cost,
                    point_start=start, point_uv=uv[:start[-1]])
 

@@ -18,12 +18,13 @@ UNKNOWN_COST = 255       # MapSnapshot.cost of an unknown cell (the map stage's 
 
 
 @numba.njit(cache=True, nogil=True)
-def _build_window(tri, cost_src, y0, x0, unknown_is_obstacle, res32, occ, cost, nxt, dist, hxy, hmark, hrev, ox, oy,
-                  res, start, uv):  # pragma: no cover - compiled
+def _build_window(tri, cost_src, y0, x0, unknown_is_obstacle, res32, occ, cost, nxt, dist, hxy, hmark, hrev, hlast,
+                  ox, oy, res, start, uv):  # pragma: no cover - compiled
     """One pass for ``ObstacleWindow.around``: the crop of ``tri`` (cells beyond the map free, or occupied with
     ``unknown_is_obstacle``) as 0/1 ``occ``, the cost crop (UNKNOWN_COST beyond the map), the points that replace
-    the cells they explain (``start``/``uv``, see ``around``), the next-occupied-column table and the distance
-    transform in metres (FAR_M everywhere when nothing is occupied)."""
+    the cells they explain (``start``/``uv``, see ``around``: per cell, the newest revolution's points and every
+    point that is its position's last look, ``hlast``), the next-occupied-column table and the distance transform
+    in metres (FAR_M everywhere when nothing is occupied)."""
     h, w = occ.shape
     gh, gw = tri.shape
     outside = 1 if unknown_is_obstacle else 0
@@ -58,14 +59,14 @@ def _build_window(tri, cost_src, y0, x0, unknown_is_obstacle, res32, occ, cost, 
                     newest[c] = hrev[k]
         for k in range(n):                               # counts, then offsets, then the points themselves
             c = cell[k]
-            if c >= 0 and hrev[k] == newest[c]:
+            if c >= 0 and (hrev[k] == newest[c] or hlast[k]):
                 start[c + 1] += 1
         for c in range(h * w):
             start[c + 1] += start[c]
         fill = start[:h * w].copy()
         for k in range(n):
             c = cell[k]
-            if c >= 0 and hrev[k] == newest[c]:
+            if c >= 0 and (hrev[k] == newest[c] or hlast[k]):
                 uv[fill[c], 0] = (hxy[k, 0] - ox) / res
                 uv[fill[c], 1] = (hxy[k, 1] - oy) / res
                 fill[c] += 1

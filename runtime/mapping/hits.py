@@ -11,13 +11,21 @@ occupied), with the scan's sequence number (``rev``). A window uses, per cell, o
 put points in it, so the noise of many revolutions does not pile up into a thicker wall; older revolutions stand
 in where the newest sees nothing (a jamb inside the self filter or the 0.3 m minimum range as the robot passes).
 
+The blind region (``BlindRegion``: the self-filter box and the minimum-range disk, in ``base_link``): no later
+revolution can confirm or clear a point while its position stays inside the blind region of every revolution
+since its own. Such a point is its position's last look (``last_look``): the window uses it whatever newer
+revolutions put in the rest of its cell, and it outlives the ring while it stays blind (dropped once a revolution
+could see its position again, or once it lies inside the body itself). Without this, a wall corner beside the
+robot (inside the box, which reaches ~5 cm beyond the body) vanished from the footprint test 2 s after its last
+sighting, in a grid cell that is free (the corner's tip is a sliver of it): DWA then turned the body into it
+(dm_train_img_1605_c10, ``packets``, tests/test_collision_regressions.py).
+
 Noise: with ``median_beams`` = 3 a hit's range is the median of its own and its two azimuth neighbours' when all
 three are hits within ``median_window_m`` of each other (one surface): exact on a straight wall, about two thirds
 of the per-beam noise, and a convex corner's tip moves back by at most one bin's worth of range.
 """
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,16 +52,54 @@ class HitMemoryConfig:
 
 
 @dataclass(frozen=True)
+class BlindRegion:
+    """Where the lidar returns nothing, in ``base_link`` (the robot centre on the floor): a box (the self filter,
+    the body plus a margin) and a disk (the minimum range, about the origin); and the body itself (half extents
+    about the origin), where nothing but the robot can be."""
+    box_x_m: tuple[float, float] | None = None      # None: no box (a planar scan's own sensor has none)
+    box_y_m: tuple[float, float] | None = None
+    min_range_m: float = 0.0
+    body_half_length_m: float = 0.0
+    body_half_width_m: float = 0.0
+
+    def contains(self, qx: np.ndarray, qy: np.ndarray, x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
+        """Which odom points (qx, qy) lie inside the region of a robot at (x, y, yaw)."""
+        u, v = _body_frame(qx, qy, x_m, y_m, yaw_rad)
+        out = u * u + v * v < self.min_range_m * self.min_range_m
+        if self.box_x_m is not None and self.box_y_m is not None:
+            out |= ((u >= self.box_x_m[0]) & (u <= self.box_x_m[1]) & (v >= self.box_y_m[0])
+                    & (v <= self.box_y_m[1]))
+        return out
+
+    def in_body(self, qx: np.ndarray, qy: np.ndarray, x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
+        u, v = _body_frame(qx, qy, x_m, y_m, yaw_rad)
+        return (np.abs(u) < self.body_half_length_m) & (np.abs(v) < self.body_half_width_m)
+
+
+def _body_frame(qx: np.ndarray, qy: np.ndarray, x_m: float, y_m: float, yaw_rad: float):
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    dx, dy = qx - x_m, qy - y_m
+    return c * dx + s * dy, -s * dx + c * dy
+
+
+@dataclass(frozen=True)
 class HitPoints:
     """Points of the kept revolutions, oldest first: (N, 2) float64 measured and marked positions in ``odom``,
-    (N,) int64 revolution sequence numbers."""
+    (N,) int64 revolution sequence numbers, (N,) bool ``last_look``: no later revolution could see the point's
+    position (the newest revolution's points, and older ones that stayed in the blind region since)."""
     xy_m: np.ndarray
     mark_xy_m: np.ndarray
     rev: np.ndarray
+    last_look: np.ndarray | None = None      # None: as the newest revolution only (every rev's newest is)
+
+    def __post_init__(self) -> None:
+        if self.last_look is None:
+            newest = self.rev.max() if self.rev.shape[0] else 0
+            object.__setattr__(self, "last_look", self.rev == newest)
 
     @classmethod
     def empty(cls) -> "HitPoints":
-        return cls(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64))
+        return cls(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros(0, bool))
 
     def __len__(self) -> int:
         return int(self.rev.shape[0])
@@ -73,20 +119,24 @@ def median_ranges(ranges_m: np.ndarray, hit: np.ndarray, window_m: float) -> np.
 
 
 class HitMemory:
-    """The ring of the last revolutions' points. ``add`` takes one scan's hits (beam origins, headings, ranges,
-    in odom); ``points(x, y)`` is what a snapshot carries."""
+    """The ring of the last revolutions' points, and the older points still blind. ``add`` takes one scan's hits
+    (beam origins, headings, ranges, in odom) with the robot's poses over the scan and the scan's blind region;
+    ``points(x, y)`` is what a snapshot carries."""
 
     def __init__(self, config: HitMemoryConfig = HitMemoryConfig(), hit_offset_m: float = 0.0) -> None:
         self.config = config
         self.hit_offset_m = float(hit_offset_m)
-        self._revs: deque[tuple[np.ndarray, np.ndarray, int]] = deque(maxlen=max(config.memory_revolutions, 1))
         self._seq = 0
-        # The kept revolutions stacked once per add (oldest first), so a snapshot's lookup is one distance test.
+        # The kept points stacked once per add (oldest first), so a snapshot's lookup is one distance test.
         self._xy, self._mark, self._rev = np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64)
+        self._last = np.zeros(0, bool)
 
     def add(self, ox: np.ndarray, oy: np.ndarray, heading: np.ndarray, ranges_m: np.ndarray,
-            hit: np.ndarray) -> None:
-        """One scan, its beams in scan (azimuth) order: origins, headings (odom), measured ranges, hit flags."""
+            hit: np.ndarray, poses: np.ndarray | None = None, blind: BlindRegion | None = None) -> None:
+        """One scan, its beams in scan (azimuth) order: origins, headings (odom), measured ranges, hit flags.
+        ``poses`` (K, 3): the robot's (x, y, yaw) in odom over the scan (its first and last beams', say) and
+        ``blind`` its sensor's blind region: a kept point inside the region at any of them was not seen by this
+        scan. Without them, this scan could see every kept point (the ring alone)."""
         if self.config.memory_revolutions == 0:
             return
         r = median_ranges(ranges_m, hit, self.config.median_window_m) if self.config.median_beams == 3 else ranges_m
@@ -96,18 +146,37 @@ class HitMemory:
         rr = np.asarray(r, dtype=np.float64)[h]
         xy = np.column_stack((ox[h] + rr * c, oy[h] + rr * s))
         mark = np.column_stack((ox[h] + (rr + self.hit_offset_m) * c, oy[h] + (rr + self.hit_offset_m) * s))
-        if len(self._revs) == self._revs.maxlen:
-            drop = len(self._revs[0][0])                      # the oldest revolution leaves the stack
-            self._xy, self._mark, self._rev = self._xy[drop:], self._mark[drop:], self._rev[drop:]
-        self._revs.append((xy, mark, self._seq))
-        self._xy = np.concatenate((self._xy, xy))
-        self._mark = np.concatenate((self._mark, mark))
-        self._rev = np.concatenate((self._rev, np.full(len(xy), self._seq, np.int64)))
+        last = self._last
+        expired = self._rev <= self._seq - self.config.memory_revolutions    # out of the ring after this add
+        if len(last):
+            if poses is None or blind is None or len(poses) == 0:
+                last = np.zeros(len(last), bool)                     # this scan saw every kept position
+            else:
+                qx, qy = self._xy[:, 0], self._xy[:, 1]
+                poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+                unseen = np.zeros(len(last), bool)
+                for x, y, yaw in poses:
+                    unseen |= blind.contains(qx, qy, x, y, yaw)
+                last = last & unseen
+                # a blind point inside the body is no obstacle (the robot stands there): not held beyond the ring
+                held = expired & last
+                if held.any():
+                    last = last & ~(held & blind.in_body(qx, qy, *poses[-1]))
+        keep = ~expired | last
+        self._xy = np.concatenate((self._xy[keep], xy))
+        self._mark = np.concatenate((self._mark[keep], mark))
+        self._rev = np.concatenate((self._rev[keep], np.full(len(xy), self._seq, np.int64)))
+        self._last = np.concatenate((last[keep], np.ones(len(xy), bool)))
         self._seq += 1
+
+    @property
+    def held(self) -> int:
+        """How many points outlive the ring because their positions stayed blind."""
+        return int(np.count_nonzero(self._rev <= self._seq - 1 - self.config.memory_revolutions))
 
     def points(self, x_m: float, y_m: float) -> HitPoints:
         """The kept points (each within ``keep_radius_m`` of where it was seen from; the controller's window
         crops them). No copy: the stacks are replaced, never written, so a snapshot's arrays stay as they were."""
-        if not self._revs:
+        if self._seq == 0:
             return HitPoints.empty()
-        return HitPoints(self._xy, self._mark, self._rev)
+        return HitPoints(self._xy, self._mark, self._rev, self._last)

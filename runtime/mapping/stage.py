@@ -31,7 +31,7 @@ from .boundary import boundary_mask
 from .config import MappingConfig
 from .grid import LogOddsGrid
 from .grid_io import load_grid, save_grid
-from .hits import HitMemory
+from .hits import BlindRegion, HitMemory
 from .inflation import InflationRadii, PlanningLayers
 from .layers import reach_seeds
 from .mapio import MapFileError
@@ -77,6 +77,12 @@ class MapStage:
         self._reach.rebuild(self.layers.passable)
         self._boundary = boundary_mask(self.config.boundary, self.grid.geometry)
         self.hits = HitMemory(self.config.hits, self.config.hit_offset_m)   # points for the footprint test
+        # where a scan cannot see (hits.py): a revolution projected here, the projection's body box and minimum
+        # range (the box the lidar's self filter also drops); a planar scan, its minimum range only
+        proj = self.config.projection
+        body = dict(body_half_length_m=0.5 * self.robot.length_m, body_half_width_m=0.5 * self.robot.width_m)
+        self._blind_projected = BlindRegion(tuple(proj.self_x_m), tuple(proj.self_y_m), proj.min_range_m, **body)
+        self._blind_planar = BlindRegion(None, None, proj.min_range_m, **body)
         self.make_snapshots = make_snapshots    # False: update only (offline information-gain runs)
         self.snapshot: MapSnapshot | None = None
         self.skipped: Counter[str] = Counter()
@@ -84,7 +90,9 @@ class MapStage:
 
     # ---------------------------------------------------------------- the step
     def step(self, scan: Revolution | PlanarScan, poses: PoseBuffer, now: float) -> MapUpdate:
+        blind = self._blind_planar
         if isinstance(scan, Revolution):
+            blind = self._blind_projected
             try:
                 scan = self.projector.project(scan)
             except ProjectionError:
@@ -105,7 +113,9 @@ class MapStage:
         except PoseUnavailable:
             return self._skip("pose_unavailable")
         heading = pyaw + angles
-        self.hits.add(px, py, heading, ranges, hit)
+        ends = [int(np.argmin(times)), int(np.argmax(times))] if times.size else []
+        over = np.array([(px[k], py[k], pyaw[k]) for k in ends] + [(robot.x_m, robot.y_m, robot.yaw_rad)])
+        self.hits.add(px, py, heading, ranges, hit, over, blind)
         if self.config.hit_offset_m > 0:
             ranges = np.where(hit, ranges + self.config.hit_offset_m, ranges)
         ex = px + ranges * np.cos(heading)
