@@ -11,7 +11,7 @@ Per step, everything sized by what the scan touched, not by the grid:
 
 numba vs OpenCV: numba for the per-cell loops that no library does (Bresenham with once-per-scan hit-wins
 updates and entropy bookkeeping; disc stamping; two-weight Dijkstra) -- hot, simple, and JIT-compiled once at
-start-up by ``runtime.mapping.bench.warm_up`` (cached on disk); OpenCV for whole-window image operations it does
+start-up by ``runtime.mapping.warm.warm_up`` (cached on disk); OpenCV for whole-window image operations it does
 well (exact Euclidean distance transform, polygon fill of the boundary); numpy for the projection.
 
 Bad input never raises out of ``step``: it is counted in ``skipped`` by reason and the previous snapshot stays.
