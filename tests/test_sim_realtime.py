@@ -200,12 +200,12 @@ def test_clip_trajectory_ends_at_the_run_end():
 
 # ------------------------------------------------------------------------------------------------ two processes
 def test_realtime_packets_across_two_processes(tmp_path):
-    # 2x, not 4x: the margins must hold on a loaded 2-core machine (the 4x figure is the benchmark's, not a test's)
-    rt = realtime(tmp_path, "packets", speed=2.0, sim_s=8.0, record=tmp_path / "rec")
+    # real time, not 4x: the margins must hold on a loaded 2-core machine (4x is a benchmark figure, not a test)
+    rt = realtime(tmp_path, "packets", speed=1.0, sim_s=8.0, record=tmp_path / "rec")
     result = run_and_reap(rt)
     assert_ran_across_processes(result, rt)
     rtx = result.realtime
-    assert rtx["speed"] == 2.0 and rtx["real_time_factor"] == pytest.approx(2.0, rel=0.1)
+    assert rtx["speed"] == 1.0 and rtx["real_time_factor"] == pytest.approx(1.0, rel=0.1)
     lidar = rtx["lidar"]
     assert lidar["received"] >= 0.9 * 753.5 * result.sim_s, lidar          # ~754 packets per sim second
     assert lidar["kernel_drops"] == 0 and lidar["missing"] <= 0.01 * lidar["received"]

@@ -3,8 +3,9 @@
 Two ways to drive it, the same code either way:
 
 * **threaded** (the robot, the realtime simulator): ``start()`` runs one I/O thread that blocks in ``recv``
-  until the next command slot (each frame is stamped on arrival with the injected clock, so odometry poses carry
-  the receive time), ticks the stage at ``command_rate_hz`` and sends what it returns. Messages and events go to
+  until the next command slot (each frame is stamped with its arrival on the injected clock: the kernel's receive
+  time, which SocketCAN and udp_multicast put in ``msg.timestamp``, carried over from the realtime clock, so a
+  late wake-up of this thread does not make odometry late), ticks the stage at ``command_rate_hz`` and sends what it returns. Messages and events go to
   ``sink`` (from the I/O thread) or to a bounded buffer that ``drain()`` empties.
 * **stepped** (lock-step simulator, replay): the caller owns time; ``receive(now)`` polls the bus without
   blocking and returns what arrived, ``send_due(now)`` ticks the stage and sends. A tick reads inputs, decides
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import collections
 import threading
+import time
 from typing import Callable
 
 import can
@@ -49,13 +51,14 @@ class ScoutBaseDriver:
     def __init__(self, config: BaseConfig = BaseConfig(), geometry: RobotGeometry = RobotGeometry(),
                  clock: Clock | None = None, bus_factory: Callable[[], can.BusABC] | None = None,
                  sink: Callable[[object], None] | None = None, max_buffered: int = 10_000,
-                 bus: can.BusABC | None = None, interlock: Callable[[float, float], str | None] | None = None
-                 ) -> None:
+                 bus: can.BusABC | None = None, interlock: Callable[[float, float], str | None] | None = None,
+                 realtime: Callable[[], float] = time.time) -> None:
         """``bus``: an already open bus to use (a lock-step simulator's); it is never closed on an error, only
         "reopened" (reused). Otherwise ``bus_factory`` (default: ``config.bus``) opens it. ``interlock`` is the
         safety gate: see ``ScoutDriverStage``."""
         self.config = config
         self.clock = clock or MonotonicClock()
+        self._realtime = realtime                 # the clock of kernel receive stamps (threaded mode only)
         self.stage = ScoutDriverStage(config, geometry, interlock=interlock)
         self.lock = threading.Lock()              # guards the stage (commands come from other threads)
         self._given_bus = bus
@@ -195,10 +198,18 @@ class ScoutBaseDriver:
         if msg is None:
             return
         now = self.clock.now()
-        out = self._on_rx([(now, msg)])
+        out = self._on_rx([(self._arrival(now, msg), msg)])
         if is_bus_off(msg):
             out.events += self._fail(now, "bus-off error frame")
         self._deliver(out)
+
+    def _arrival(self, now: float, msg: can.Message) -> float:
+        """When ``msg`` reached the host, on the injected clock: ``now`` minus the kernel stamp's age (scaled for a
+        faster sim clock). A stamp that is not a recent realtime one (a virtual bus, a replayed log) gives ``now``."""
+        age_s = self._realtime() - float(msg.timestamp or 0.0)
+        if not 0.0 <= age_s < 0.5:
+            return now
+        return now - age_s * getattr(self.clock, "speed", 1.0)
 
     # --- internals ------------------------------------------------------------------------------------------
     def _on_rx(self, received: list[Rx]) -> StepOutput:
