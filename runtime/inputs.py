@@ -81,6 +81,7 @@ class LidarIngest:
         self._thread = threading.Thread(target=self._run, name="lidar-ingest", daemon=True)
         self.counts: Counter[str] = Counter()
         self.busy_s = 0.0                  # perf_counter seconds in decode + assembly (profiling only)
+        self.max_step_s = 0.0              # the longest batch (the socket is not drained meanwhile)
         self.error: BaseException | None = None
 
     def start(self) -> "LidarIngest":
@@ -113,7 +114,9 @@ class LidarIngest:
                     if self.on_scan is not None:
                         self.on_scan(rev.stamp_s)
                 self._events.extend(self.front.take_events())
-                self.busy_s += time.perf_counter() - t0
+                step = time.perf_counter() - t0
+                self.busy_s += step
+                self.max_step_s = max(self.max_step_s, step)
         except BaseException as exc:        # a bug: stop feeding (the lidar goes stale, the gate holds zero)
             self.error = exc
             self._events.append(Event(0.0, "vlp16", "ingest_crashed", f"{type(exc).__name__}: {exc}",

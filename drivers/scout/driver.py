@@ -42,6 +42,24 @@ def is_bus_off(msg: can.Message) -> bool:
     return bool(msg.is_error_frame and msg.arbitration_id & CAN_ERR_BUSOFF)
 
 
+class SlotLag:
+    """The I/O thread's lag: slots served late (> 10 % of a period), overruns (> a whole period), the worst."""
+
+    def __init__(self) -> None:
+        self.slots = self.lagged = self.overruns = 0
+        self.max_lag_s = 0.0
+
+    def note(self, lag_s: float, period_s: float) -> None:
+        self.slots += 1
+        self.lagged += lag_s > 0.1 * period_s
+        self.overruns += lag_s > period_s
+        self.max_lag_s = max(self.max_lag_s, lag_s)
+
+    def summary(self) -> dict:
+        return {"slots": self.slots, "lagged": self.lagged, "overruns": self.overruns,
+                "max_lag_ms": round(1e3 * self.max_lag_s, 3)}
+
+
 def open_bus_factory(config: BaseConfig) -> Callable[[], can.BusABC]:
     from .bus import open_bus
     return lambda: open_bus(config.bus)
@@ -73,6 +91,7 @@ class ScoutBaseDriver:
         self._thread: threading.Thread | None = None
         self.reopens = 0
         self.command_intervals = IntervalHistogram()     # 0x111 frames actually sent
+        self.slot_lag = SlotLag()                        # threaded: how late each command slot was served
         self.error: BaseException | None = None   # an unexpected exception that ended the I/O thread
 
     # --- both modes -----------------------------------------------------------------------------------------
@@ -180,6 +199,7 @@ class ScoutBaseDriver:
                 if now < next_tick:
                     self._receive_blocking(min(next_tick - now, 0.05))
                     continue
+                self.slot_lag.note(now - next_tick, period)
                 self._deliver(self.send_due(now))
                 next_tick = now + period if now - next_tick > period else next_tick + period
         except BaseException as exc:  # a bug: keep it visible to the owner, still try to stop the base
