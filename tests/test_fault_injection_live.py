@@ -37,27 +37,12 @@ from runtime.live import LiveRun
 from runtime.robot_run import RunRequest, resolve_settings, robot_run
 from runtime.warmup import warm_up
 from tests.conftest import FIXTURES, REPO
+from tests.test_fault_injection import Cmd       # here Cmd.t is the kernel receive stamp (wall clock)
 
 SMALL = FIXTURES / "closed_loop_small" / "dm_train_img_4672_c8.yaml"
 SIM_TOML = REPO / "configs" / "sim.toml"
 BOUND_S = 0.2          # issue 10: zero within 200 ms of the fault, on the bus
 EXIT_S = 1.0           # issue 10: SIGTERM -> clean exit within 1 s
-MOVING = 0.05
-
-
-@dataclass(frozen=True)
-class Cmd:
-    t: float           # kernel receive stamp (wall clock)
-    v: float
-    w: float
-
-    @property
-    def zero(self) -> bool:
-        return self.v == 0.0 and self.w == 0.0
-
-    @property
-    def moving(self) -> bool:
-        return abs(self.v) > MOVING or abs(self.w) > MOVING
 
 
 @dataclass(frozen=True)

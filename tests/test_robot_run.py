@@ -17,6 +17,7 @@ from drivers.sim.harness.outputs import coverage, place_in_map
 from runtime.mapping.grid_io import load_grid
 from runtime.mapping.mapio import load_map
 from tests.conftest import FIXTURES, REPO
+from tests.test_fault_injection_live import end as stop
 
 SMALL_MAP = FIXTURES / "closed_loop_small" / "dm_train_img_4672_c8.yaml"
 
@@ -35,16 +36,6 @@ def start_devices(map_yaml: Path, tmp: Path, max_sim_s: float = 300.0):
     line = proc.stdout.readline()
     assert line.startswith("ready "), f"devices not ready: {line!r} {(tmp / 'devices.err').read_text()[-500:]}"
     return proc, ["--lidar-port", str(lidar), "--can-port", str(can_port), "--can-group", group]
-
-
-def stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
 
 
 def hexplore_run(args: list[str], timeout_s: float) -> subprocess.CompletedProcess:

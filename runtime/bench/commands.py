@@ -23,17 +23,22 @@ def register(commands) -> None:
     p.add_argument("--json", action="store_true", help="print the numbers as JSON")
 
 
-def _lidar(args) -> int:
+def _on_generated(args, return_mode: str, command) -> int:
+    """``command`` on 2 s of the simulated VLP-16's packets in a temporary pcap (no capture given)."""
     import tempfile
     from pathlib import Path
 
-    from drivers.vlp16.pcap import PcapError
     from runtime.bench.captures import generated_capture
+    with tempfile.TemporaryDirectory(prefix="hexplore-bench-") as tmp:
+        args.capture = str(generated_capture(Path(tmp) / f"generated_{return_mode}.pcap", return_mode, 2.0))
+        return command(args)
+
+
+def _lidar(args) -> int:
+    from drivers.vlp16.pcap import PcapError
     from runtime.bench.lidar import format_report, run_bench
     if args.capture is None:
-        with tempfile.TemporaryDirectory(prefix="hexplore-bench-") as tmp:
-            args.capture = str(generated_capture(Path(tmp) / "generated_strongest.pcap", "strongest", 2.0))
-            return _lidar(args)
+        return _on_generated(args, "strongest", _lidar)
     path = args.capture
     if args.repeats < 1 or (args.batch is not None and args.batch < 1):
         raise CliError("--repeats and --batch must be >= 1")
@@ -50,16 +55,12 @@ def _lidar(args) -> int:
 
 
 def _ingest(args) -> int:
-    import tempfile
     from pathlib import Path
 
     from drivers.vlp16.pcap import PcapError
-    from runtime.bench.captures import generated_capture
     from runtime.bench.ingest import run_load
     if args.capture is None:
-        with tempfile.TemporaryDirectory(prefix="hexplore-bench-") as tmp:
-            args.capture = str(generated_capture(Path(tmp) / "generated_dual.pcap", "dual", 2.0))
-            return _ingest(args)
+        return _on_generated(args, "dual", _ingest)
     path = args.capture
     if not Path(path).exists():
         raise CliError(f"{path}: no such file")
