@@ -84,6 +84,9 @@ class LiveRun:
                                localization=localization, seed=seed, event_sink=event_sink)
         self.driver.stage.interlock = self.runtime.interlock
         self.event_sources: list[Callable[[], list[Event]]] = []     # e.g. the recorder's own events
+        # called after every tick with (now, this run): telemetry, the systemd watchdog. Each must be cheap and must
+        # not block (a slow consumer drops, it never stalls the tick); an exception ends that observer, with an event
+        self.observers: list[Callable[[float, "LiveRun"], None]] = []
         self._stop_reason: str | None = None
         self._operator: collections.deque[str] = collections.deque(maxlen=16)
 
@@ -117,6 +120,7 @@ class LiveRun:
                 for source in self.event_sources:
                     for e in source():
                         rt._emit(e)
+                self._observe(now)
                 phases.setdefault(rt.supervisor.state.value, round(now - start, 3))
                 if now >= next_mem:
                     memory.append((round(now - start, 1), rss_mb().get("rss_mb")))
@@ -134,6 +138,15 @@ class LiveRun:
             "max_lag_ms": round(1e3 * s.max_lag_s, 3),
             "mean_lag_ms": round(1e3 * s.total_lag_s / s.lagged_frames, 3) if s.lagged_frames else 0.0},
             memory, phases)
+
+    def _observe(self, now: float) -> None:
+        for observer in list(self.observers):
+            try:
+                observer(now, self)
+            except Exception as exc:           # a broken observer must not stop the robot
+                self.observers.remove(observer)
+                self.runtime._emit(Event(now, "runtime", "observer_failed", f"{observer!r}: {type(exc).__name__}: "
+                                         f"{exc}", Severity.ERROR))
 
     def _why_stop(self, now: float, start: float, until) -> str | None:
         rt = self.runtime
