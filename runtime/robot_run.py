@@ -115,6 +115,7 @@ def robot_run(request: RunRequest) -> dict:
 
     from .live import LiveRun, install_signals
     from .run_report import write_outputs
+    from .service import ServiceWatchdog
     from .warmup import warm_up
 
     try:
@@ -145,11 +146,13 @@ def robot_run(request: RunRequest) -> dict:
             run.event_sources.append(recorder.take_events)
         for e in early_events:
             run.runtime._emit(dataclasses.replace(e, stamp_s=clock.now()))
+        run.observers.append(watchdog := ServiceWatchdog.from_environ())     # systemd READY/WATCHDOG/STATUS
         restore = install_signals(run)
         try:
             result = run.run()
         finally:
             restore()
+            watchdog.stopping()
         summary = write_outputs(out, run, result, request, warm_s=warm_s, wall_s=time.perf_counter() - wall0)
     finally:
         udp.close()
