@@ -35,6 +35,7 @@ BUILTIN = (
     "runtime.bench.can",
     "runtime.commands.replay",
     "runtime.commands.run",
+    "runtime.commands.service",
 )
 
 
