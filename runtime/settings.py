@@ -20,6 +20,7 @@ from .mapping.config import MappingConfig
 from .planning.config import PlannerConfig
 from .robot import RobotGeometry
 from .safety import SafetyConfig
+from .telemetry_config import TelemetryConfig
 
 
 @dataclass(frozen=True)
@@ -33,6 +34,7 @@ class Settings:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     autonomy: AutonomyConfig = field(default_factory=AutonomyConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
 
 
 def split(data: dict, foreign: tuple[str, ...]) -> tuple[dict, dict]:
