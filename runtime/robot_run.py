@@ -115,6 +115,7 @@ def robot_run(request: RunRequest) -> dict:
 
     from .live import LiveRun, install_signals
     from .run_report import write_outputs
+    from .telemetry import attach as attach_telemetry
     from .service import ServiceWatchdog
     from .warmup import warm_up
 
@@ -138,12 +139,14 @@ def robot_run(request: RunRequest) -> dict:
         from .recording import RecordingCanBus
         bus_factory = lambda: RecordingCanBus(open_bus(settings.base.bus), recorder)   # noqa: E731
     wall0 = time.perf_counter()
+    telemetry = None
     try:
         run = LiveRun(settings, explorer, clock, bus_factory=bus_factory, packets=udp, seed=request.seed,
                       event_sink=sink, on_packet=None if recorder is None else recorder.lidar, max_s=request.max_s,
                       linger=request.linger)
         if recorder is not None:
             run.event_sources.append(recorder.take_events)
+        telemetry = attach_telemetry(run, settings.telemetry)          # [telemetry]: None when off
         for e in early_events:
             run.runtime._emit(dataclasses.replace(e, stamp_s=clock.now()))
         run.observers.append(watchdog := ServiceWatchdog.from_environ())     # systemd READY/WATCHDOG/STATUS
@@ -155,6 +158,8 @@ def robot_run(request: RunRequest) -> dict:
             watchdog.stopping()
         summary = write_outputs(out, run, result, request, warm_s=warm_s, wall_s=time.perf_counter() - wall0)
     finally:
+        if telemetry is not None:
+            telemetry.close()
         udp.close()
         if recorder is not None:
             recorder.close()
