@@ -36,6 +36,7 @@ BUILTIN = (
     "runtime.commands.replay",
     "runtime.commands.run",
     "runtime.commands.service",
+    "runtime.commands.monitor",
 )
 
 
