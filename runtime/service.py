@@ -43,7 +43,7 @@ class ServiceWatchdog:
         self._next_ping_s = -math.inf
         self._next_status_s = -math.inf
         self._can_slots = -1
-        self._can_progress_s = 0.0
+        self._can_progress_s = math.inf
         self._stopped = False
 
     @classmethod
@@ -59,10 +59,9 @@ class ServiceWatchdog:
         if not self.notifier.enabled or self._stopped:
             return
         prev, self._prev_call_s = self._prev_call_s, now
+        self._note_can(now, run)                   # every tick: one int compared
         if self.ready_s is None:
             self.ready_s = now
-            self._can_progress_s = now
-            self._note_can(now, run)
             self.notifier.ready(self._status(now, run, []))
             self._next_status_s = now + self.status_period_s
         ping_due = self.ping_period_s is not None and now >= self._next_ping_s
@@ -93,7 +92,6 @@ class ServiceWatchdog:
                 out.append(f"{name} thread crashed ({type(error).__name__})")
             elif not getattr(loop, "running", True):          # ScanInput (the simulator's scan2d) has no thread
                 out.append(f"{name} thread stopped")
-        self._note_can(now, run)
         if now - self._can_progress_s > limit:
             out.append(f"can slots stalled {now - self._can_progress_s:.1f} s")
         if prev_call_s is not None and now - prev_call_s > limit:
