@@ -229,3 +229,26 @@ def test_position_packet_round_trip_and_rejects():
     assert decode_position(b"\x00" * 511) is None
     assert decode_position(encode_position_packet(pk.HOUR_US)) is None
     assert not nmea_checksum_ok(nmea[:-1] + "B") and not nmea_checksum_ok("garbage")
+
+
+def test_a_mixed_batch_borrows_the_previous_packets_rate_in_firing_order():
+    """Strongest at 600 rpm, dual at 1200 rpm, then a strongest packet with one usable block (it cannot measure
+    its rate): it borrows the dual packet's, the packet before it, in both decoders (the numpy path used to borrow
+    across its mode split, i.e. from the first packet). Found by the fuzz test."""
+    from drivers.vlp16.encode import encode_data_packet, steady_azimuths
+    dist = np.full((12, 32), 2500, np.uint16)
+    first = encode_data_packet(steady_azimuths(1000.0, 600.0), dist, toh_us=1000)
+    second = encode_data_packet(steady_azimuths(2000.0, 1200.0, dual=True), dist, toh_us=2000,
+                                return_mode=pk.RETURN_DUAL)
+    flags = np.full(12, 0x1234, np.uint16)
+    flags[0] = pk.BLOCK_FLAG
+    third = encode_data_packet(steady_azimuths(3000.0, 600.0), dist, toh_us=3000, flags=flags)
+    batch = [first, second, third]
+    fast, slow = Vlp16Decoder(backend="numba").decode(batch), Vlp16Decoder(backend="numpy").decode(batch)
+    assert len(fast.cloud) == len(slow.cloud) > 0
+    np.testing.assert_array_equal(fast.cloud.x_m, slow.cloud.x_m)
+    np.testing.assert_array_equal(fast.azimuth_cdeg, slow.azimuth_cdeg)
+    third_az = fast.azimuth_cdeg[fast.packet_index == 2].astype(np.int64)
+    spread = (third_az - 3000) % 36000
+    # 32 firings of one block at the dual packet's 1200 rpm span about twice what 600 rpm would turn
+    assert spread.max() > 1.5 * ((steady_azimuths(3000.0, 600.0)[1] - 3000) % 36000)

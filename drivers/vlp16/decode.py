@@ -211,10 +211,14 @@ class Vlp16Decoder:
         if len(raw) == 0:
             return self._empty(stamp_s, packet_toh)
         dual = raw["return_mode"] == pk.RETURN_DUAL
+        # rates in packet order, before a mixed batch is split by mode: a packet that cannot measure its own rate
+        # borrows the previous packet's, whatever its mode (as the numba loop does)
+        rate = self._rates(_block_azimuths(raw), usable, dual)
         if dual.all() or not dual.any():
-            parts = [self._decode_group(raw, original, usable, bool(dual[0]))]
+            parts = [self._decode_group(raw, original, usable, bool(dual[0]), rate)]
         else:
-            parts = [self._decode_group(raw[m], original[m], usable[m], d) for d, m in ((False, ~dual), (True, dual))]
+            parts = [self._decode_group(raw[m], original[m], usable[m], d, rate[m])
+                     for d, m in ((False, ~dual), (True, dual))]
         return self._assemble(parts, stamp_s, packet_toh)
 
     def _note_mismatch(self, product: int, stamp_s: float) -> None:
@@ -256,13 +260,15 @@ class Vlp16Decoder:
         return ok
 
     # -- decoding -----------------------------------------------------------------------------------------------
-    def _rates(self, azimuth: np.ndarray, usable: np.ndarray, tables: _CellTables) -> np.ndarray:
-        """Rotation rate per packet (azimuth units/s, float32) from the first and last usable blocks."""
+    def _rates(self, azimuth: np.ndarray, usable: np.ndarray, dual: np.ndarray) -> np.ndarray:
+        """Rotation rate per packet (azimuth units/s, float32) from the first and last usable blocks, each packet
+        timed by its own mode's block times."""
         rows = np.arange(len(usable))
         first = np.argmax(usable, axis=1)
         last = pk.BLOCKS_PER_PACKET - 1 - np.argmax(usable[:, ::-1], axis=1)
         turn = (azimuth[rows, last].astype(np.int32) - azimuth[rows, first]) % pk.AZIMUTH_UNITS
-        span = tables.block_t_s[last] - tables.block_t_s[first]
+        single_t, dual_t = self._tables[False].block_t_s, self._tables[True].block_t_s
+        span = np.where(dual, dual_t[last] - dual_t[first], single_t[last] - single_t[first])
         good = span > 0
         rate = np.full(len(usable), np.float32(self._fallback_rate), dtype=np.float32)
         rate[good] = turn[good].astype(np.float32) / span[good]
@@ -295,7 +301,8 @@ class Vlp16Decoder:
         return (stack(last_d, strong_d), stack(refl[:, 0::2], refl[:, 1::2]),
                 stack(reason_last, reason[:, 1::2]), kind.reshape(-1, _CELLS))
 
-    def _decode_group(self, raw: np.ndarray, original: np.ndarray, usable: np.ndarray, dual: bool) -> dict:
+    def _decode_group(self, raw: np.ndarray, original: np.ndarray, usable: np.ndarray, dual: bool,
+                      rate: np.ndarray) -> dict:
         t = self._tables[dual]
         dist, refl, reason, kind = self._cells(raw, usable, dual)
         counts = np.bincount(reason.ravel(), minlength=256)
@@ -305,7 +312,6 @@ class Vlp16Decoder:
         self.stats["points_out"] += len(idx)
         p, cell = idx // _CELLS, idx % _CELLS
         azimuth = _block_azimuths(raw)
-        rate = self._rates(azimuth, usable, t)
         block_az = azimuth.astype(np.float32).ravel()[p * pk.BLOCKS_PER_PACKET + t.block[cell]]
         # velodyne_decoder: lround(block_azimuth + rate * dt + 36000); kept unwrapped to index the 2-turn tables
         turned = (block_az + rate[p] * t.dt_s[cell] + np.float32(pk.AZIMUTH_UNITS + 0.5)).astype(np.int32)
