@@ -6,14 +6,12 @@ through its one driver (drivers/scout/driver.py: stepped in lock-step and replay
 ``Autonomy`` decision loop, and the safety layer (runtime/safety.py): input health, the supervisor's state
 machine and the gate that the driver asks before every 0x111.
 
-One ``step(now)`` reads inputs and decides: the base's frames and the lidar's scans are taken, the map is updated
-and the explorer asked, DWA runs when its 20 Hz slot is due and the supervisor lets the command through or not.
-Threaded (the robot), the driver's own 50 Hz slot sends it 0-20 ms later; stepped, the driver's slot is ticked at
-the start of the next step (10 ms later in the lock-step simulator). Sending it within the same step was tried
-and exposed a collision in ``packets`` mode (a wall corner inside the lidar's blind radius that a 10 ms earlier
-turn reaches: the controller's issue, not the order's), so the stepped order stays until that is fixed. The caller owns time: ``run_paced``
-drives it on a real (or scaled) clock, the lock-step simulator calls it after each simulated tick, replay on the
-capture's clock. Events go to ``event_sink`` and to a bounded buffer, never to a list that grows for hours.
+One ``step(now)`` reads inputs, decides and sends: the base's frames and the lidar's scans are taken, the map is
+updated and the explorer asked, DWA runs when its 20 Hz slot is due and the supervisor lets the command through or
+not. Stepped (lock-step, replay), the driver's 50 Hz slot is ticked at the end of the same step, so the command
+decided at t goes out at t; what that send returns reaches the supervisor there too. Threaded (the robot), the
+driver's own 50 Hz slot sends it 0-20 ms later. The caller owns time: ``run_paced`` drives it on a real (or
+scaled) clock, the lock-step simulator calls it after each simulated tick, replay on the capture's clock. Events go to ``event_sink`` and to a bounded buffer, never to a list that grows for hours.
 """
 from __future__ import annotations
 
@@ -159,11 +157,10 @@ class Runtime:
         t0 = time.perf_counter()
         if self.stepped:
             out = self.driver.receive(now)
-            out.extend(self.driver.send_due(now))
             self._base_inputs(out.messages + out.events, now)
         else:
             self._base_inputs(self.driver.drain(), now)
-        self.times.add("can", time.perf_counter() - t0)
+        can_s = time.perf_counter() - t0
         for scan in self.lidar.take():
             t1 = time.perf_counter()
             if isinstance(scan, PlanarScan):
@@ -182,6 +179,12 @@ class Runtime:
             self._next_control_s = max(self._next_control_s + self._control_period_s, now)
             self._control(now)
             self.times.add("control", time.perf_counter() - t2)
+        if self.stepped:                   # the command decided above goes out in this step
+            t3 = time.perf_counter()
+            out = self.driver.send_due(now)
+            self._base_inputs(out.messages + out.events, now)
+            can_s += time.perf_counter() - t3
+        self.times.add("can", can_s)
         self._emit_all(self.autonomy.take_events())
         self._emit_all(self.supervisor.take_events())
         self._emit_all(self.gate.take_events())

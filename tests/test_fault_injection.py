@@ -417,13 +417,19 @@ def test_critical_battery_stops_where_it_is(bench):
     assert cfg.battery_hold_s - EPS <= t_done - t_low <= cfg.battery_hold_s + BATTERY_LAG_S
     assert b.events("battery_critical") and not b.events("return_started")
     where = b.sim.world.pose
+    v_done = abs(b.base.velocity[0])
     b.run_for(2.0)
     zero = b.first_zero(t_done - TICK_S)
     assert zero.t - t_done <= TICK_S + EPS
     assert_all_zero(b.since(zero.t), "battery critical")
     moved = math.hypot(b.sim.world.pose[0] - where[0], b.sim.world.pose[1] - where[1])
-    assert moved <= 0.05, f"moved {moved:.3f} m after the stop"
-    print(f"critical battery: done {t_done - t_low:.2f} s after the drop, zero at once, moved {1e3 * moved:.0f} mm")
+    # where it is = no farther than the base's own braking from the speed it had: one tick of latency plus
+    # v^2 / (2 a) at the simulated motors' deceleration, and 1 cm (a stop is a stop, not a parking manoeuvre)
+    braking = v_done * TICK_S + v_done ** 2 / (2.0 * b.base.config.max_decel_mps2) + 0.01
+    assert moved <= braking, f"moved {moved:.3f} m after the stop from {v_done:.2f} m/s (braking {braking:.3f} m)"
+    assert abs(b.base.velocity[0]) < 1e-6                  # and it stays stopped
+    print(f"critical battery: done {t_done - t_low:.2f} s after the drop, zero at once, moved {1e3 * moved:.0f} mm "
+          f"from {v_done:.2f} m/s")
 
 
 # ----------------------------------------------------------------------------------------------- corrupt model

@@ -13,13 +13,15 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 from tests.conftest import REPO, assert_clean_error, run_cli
 
-VENV = REPO / ".venv"
+# the venv running the tests (make test's .venv in a checkout)
+VENV = Path(sys.prefix) if (Path(sys.prefix) / "bin" / "hexplore").exists() else REPO / ".venv"
 CONFIG = REPO / "configs" / "robot.toml"
 UNITS = Path("etc/systemd/system")
 ANALYZE = shutil.which("systemd-analyze")

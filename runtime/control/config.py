@@ -16,7 +16,9 @@ class ControllerConfig:
     Padding is nominal, not absolute: when the current pose already touches at ``footprint_padding_m`` (a map
     update, odometry, a cell that rasterised a wall a few cm into free space), the rollouts are checked at the
     largest padding the pose clears, in steps of ``padding_step_m`` down to ``-escape_depth_m`` (a shrunken
-    rectangle), so the robot may move but never deeper; beyond that the start itself is in collision."""
+    rectangle), so the robot may move but never deeper; beyond that the start itself is in collision. Where only
+    creeps clear that padding (a door as wide as the padded footprint in its points), they are checked again at
+    ``squeeze_padding_m``, and the padding-escape critic charges what enters the nominal padding."""
     control_period_s: float = 0.05      # 20 Hz: the velocity window is what the accel limits allow in one period
     horizon_s: float = 1.5              # rollout length; at 1 m/s, 1.5 m of look-ahead for collisions
     target_window_s: float = 0.5        # targets are sampled over what the accel limits reach in this long;
@@ -27,6 +29,10 @@ class ControllerConfig:
     sample_spacing_m: float = 0.0       # max footprint-corner travel between collision samples; 0 = map resolution
     footprint_padding_m: float = 0.02   # added to each side of the 0.612 x 0.580 m rectangle
     padding_step_m: float = 0.01        # the ladder of paddings tried at the current pose when it touches
+    squeeze_padding_m: float = 0.01     # where the cheapest legal target at this cycle's padding is a creep,
+                                        # the rollouts are checked again at this padding (the passage check's
+                                        # margin_m), the nominal padding beyond it a cost (controller.py, step 6)
+    creep_m: float = 0.05               # a target moving the footprint less than this in the horizon is a creep
     escape_depth_m: float = 0.05        # how far (one cell) a map obstacle may overlap the true rectangle at the
                                         # current pose and the robot still drive out; deeper = start_in_collision
     unknown_is_obstacle: bool = False   # footprint collides with UNKNOWN cells too (and the world beyond the map)
@@ -52,6 +58,9 @@ class ControllerConfig:
         if self.sample_spacing_m < 0 or self.footprint_padding_m < 0 or self.in_place_v_mps < 0:
             raise ValueError("sample_spacing_m, footprint_padding_m and in_place_v_mps must be >= 0")
         positive("padding_step_m", self.padding_step_m)
+        if not self.squeeze_padding_m >= -self.escape_depth_m:       # at or above the padding: never squeezes
+            raise ValueError(f"squeeze_padding_m must be >= -escape_depth_m (got {self.squeeze_padding_m})")
+        positive("creep_m", self.creep_m)
         if self.escape_depth_m < 0:
             raise ValueError(f"escape_depth_m must be >= 0 (got {self.escape_depth_m})")
 

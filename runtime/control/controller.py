@@ -13,7 +13,15 @@ handed in) and keeps no state but the oscillation critic's. Per cycle:
    rollout is vetoed "collision"; 4. a target that ends in a rotation in place (|v| <= ``in_place_v_mps``,
    omega != 0) is vetoed "rotation_blocked" unless the circumscribed circle (+ the padding, if positive) is clear
    where the rotation begins; 5. critics score (and may veto, by name);
-6. the cheapest legal target wins and the command is the first control period of its ramp (inside the
+6. squeeze: when the cheapest legal target is a creep (its footprint moves less than ``creep_m`` in the horizon),
+   steps 3-5 run again at ``squeeze_padding_m`` (1 cm, the passage check's margin), where the padding-escape
+   critic charges each rollout its poses inside the nominal padding. Why: a 0.66 m door's points lie about 2 cm
+   inside its jambs, as far apart as the padded footprint is wide; at the mouth the only legal targets were
+   creeps (v ~ 0.003 m/s, 5 mm in a horizon), the controller never drives itself inside its padding, so the
+   ladder of step 1 never opened, and the robot crept until the stall recovery, passing only when sensor noise
+   put its pose inside the padding (a coin toss that the command's 10 ms of timing decided). Only there: vetoing
+   at 1 cm everywhere let a flank onto a blind wall corner in ``packets`` mode;
+7. the cheapest legal target wins and the command is the first control period of its ramp (inside the
    one-period window ``DwaDebug.window``). With nothing legal the command is zero and ``DwaDebug.failure`` is a
    ``NoLegalTrajectory`` with the tally of veto reasons.
 """
@@ -151,26 +159,12 @@ class DwaController:
         obstacles = self._obstacles(snapshot, pose, reach)
         a0, b0 = 0.5 * self.robot.length_m, 0.5 * self.robot.width_m
         pad = clear_padding(obstacles, pose.x_m, pose.y_m, pose.yaw_rad, a0, b0, self.padding_levels_m)
-        scan = scan_rollouts(obstacles, rollouts.x_m, rollouts.y_m, rollouts.yaw_rad, a0 + (pad or 0.0),
-                             b0 + (pad or 0.0))
-        veto = np.zeros(len(v), dtype=np.int8)           # codes into self.veto_names
-        veto[scan.first_hit >= 0] = 1
-        if pad is None:
-            veto[:] = 3
-        else:
-            veto[self._rotation_blocked(obstacles, pose, (v0, w0), rollouts, pad, veto == 0)] = 2
-
-        ctx = self._context(snapshot, pose, (v0, w0), path, rollouts, scan, obstacles, pad, veto == 0, now)
-        total = np.zeros(len(v))
-        scaled: dict[str, np.ndarray] = {}
-        for code, critic in enumerate(self.critics, start=4):
-            result = critic.evaluate(ctx)
-            scaled[critic.name] = critic.scale * result.cost
-            total += scaled[critic.name]
-            if result.veto is not None:
-                veto[(veto == 0) & result.veto] = code
+        scan, veto, total, scaled = self._evaluate(snapshot, pose, (v0, w0), path, rollouts, obstacles, pad, now)
+        if pad is not None and cfg.squeeze_padding_m < pad and self._creeps(veto, total, v, w):
+            pad = cfg.squeeze_padding_m        # nothing but a creep clears this padding: squeeze (see step 6)
+            squeezed = self._evaluate(snapshot, pose, (v0, w0), path, rollouts, obstacles, pad, now)
+            scan, veto, total, scaled = squeezed
         legal = veto == 0
-        total = np.where(legal, total, np.inf)
         counts = np.bincount(veto, minlength=len(self.veto_names))
         tally = {self.veto_names[c]: int(n) for c, n in enumerate(counts) if c and n}
         common = dict(stamp_s=now, window=window, target_window=targets, v_mps=v, omega_radps=w, total_cost=total,
@@ -187,6 +181,41 @@ class DwaController:
         cmd = VelocityCommand(stamp_s=now, v_mps=cv, omega_radps=cw)
         return cmd, DwaDebug(status="ok", chosen=best, chosen_xy_m=xy, chosen_yaw_rad=rollouts.yaw_rad[best].copy(),
                              **common)
+
+    def _evaluate(self, snapshot: MapSnapshot, pose: Pose2D, velocity: tuple[float, float], path: Path,
+                  rollouts: Rollouts, obstacles: ObstacleWindow, pad: float | None, now: float):
+        """Steps 3-5 at this padding: (scan, veto codes, total cost (inf where vetoed), scaled cost per critic)."""
+        a0, b0 = 0.5 * self.robot.length_m, 0.5 * self.robot.width_m
+        scan = scan_rollouts(obstacles, rollouts.x_m, rollouts.y_m, rollouts.yaw_rad, a0 + (pad or 0.0),
+                             b0 + (pad or 0.0))
+        n = len(rollouts)
+        veto = np.zeros(n, dtype=np.int8)                 # codes into self.veto_names
+        veto[scan.first_hit >= 0] = 1
+        if pad is None:
+            veto[:] = 3
+        else:
+            veto[self._rotation_blocked(obstacles, pose, velocity, rollouts, pad, veto == 0)] = 2
+        ctx = self._context(snapshot, pose, velocity, path, rollouts, scan, obstacles, pad, veto == 0, now)
+        total = np.zeros(n)
+        scaled: dict[str, np.ndarray] = {}
+        for code, critic in enumerate(self.critics, start=4):
+            result = critic.evaluate(ctx)
+            scaled[critic.name] = critic.scale * result.cost
+            total += scaled[critic.name]
+            if result.veto is not None:
+                veto[(veto == 0) & result.veto] = code
+        return scan, veto, np.where(veto == 0, total, np.inf), scaled
+
+    def _creeps(self, veto: np.ndarray, total: np.ndarray, v: np.ndarray, w: np.ndarray) -> bool:
+        """The cheapest legal target moves the footprint less than ``creep_m`` over the horizon (|v| + |omega|
+        times the circumscribed radius), or nothing is legal but such creeps: the robot stands at a gap the padding
+        closes."""
+        legal = veto == 0
+        if not legal.any():
+            return False
+        best = int(np.argmin(total))
+        reach = (abs(float(v[best])) + abs(float(w[best])) * self.robot.circumscribed_radius_m) * self.config.horizon_s
+        return reach < self.config.creep_m
 
     def _obstacles(self, snapshot: MapSnapshot, pose: Pose2D, reach_m: float) -> ObstacleWindow:
         """The obstacle window around the robot, reused while the snapshot is the same and the robot has not

@@ -14,8 +14,9 @@ A pose collides when its rectangle (half-extents ``a`` along the heading, ``b`` 
 cell square overlap or touch; the test is the separating-axis theorem on the four axes (grid x/y, robot
 forward/left), exact in floating point. To keep one DWA cycle within milliseconds, a numba kernel first looks up the
 distance transform at the pose: a pose far from every obstacle (> circumscribed radius + one cell diagonal) is
-clear, one whose nearest obstacle centre lies inside the inscribed circle collides, and only the band in between
-runs the exact test, over the occupied cells under the rectangle's bounding box (found row by row through a
+clear, one whose nearest obstacle lies inside the inscribed circle wherever in their cells the pose and the
+obstacle are (distance transform < inscribed half-extent - two half-diagonals: one for the pose within its cell,
+one for the points within theirs) collides, and only the band in between runs the exact test, over the occupied cells under the rectangle's bounding box (found row by row through a
 next-occupied-column table, so free cells cost nothing). A rollout stops at its first collision.
 
 The same pass reads the planner's cost layer (``MapSnapshot.cost``: ramp, lethal, unknown) under each pose's
@@ -243,7 +244,9 @@ def first_collisions(xs, ys, yaws, occ, nxt, ps, puv, dist_m, cost, ox, oy, res,
     hh, ww = occ.shape
     half_diag = res * math.sqrt(0.5)
     far = math.sqrt(a * a + b * b) + 2.0 * half_diag       # beyond this, no cell can touch the rectangle
-    near = min(a, b) - half_diag                            # within this, an obstacle centre is inside it
+    near = min(a, b) - 2.0 * half_diag                      # within this, every point of the nearest occupied
+                                                            # cell is inside it (one half-diagonal vetoed clear
+                                                            # poses beside a cell of points: up to 3.5 cm off)
     for k in range(k_n):
         first_hit[k] = -1
         for t in range(t_n):
@@ -301,11 +304,17 @@ def check_rollouts(window: ObstacleWindow, xs: np.ndarray, ys: np.ndarray, yaws:
 
 
 @numba.njit(cache=True, nogil=True)
-def _count_hits(xs, ys, yaws, rows, occ, nxt, ps, puv, ox, oy, res, a, b, out):  # pragma: no cover - compiled
+def _count_hits(xs, ys, yaws, rows, occ, nxt, ps, puv, dist_m, ox, oy, res, a, b, out):  # pragma: no cover
+    hh, ww = occ.shape
+    far = math.sqrt(a * a + b * b) + 2.0 * res * math.sqrt(0.5)    # as in first_collisions: beyond, no cell touches
     for j in range(rows.shape[0]):
         k = rows[j]
         n = 0
         for t in range(xs.shape[1]):
+            ix = int(math.floor((xs[k, t] - ox) / res))
+            iy = int(math.floor((ys[k, t] - oy) / res))
+            if 0 <= ix < ww and 0 <= iy < hh and dist_m[iy, ix] > far:
+                continue
             if _pose_hits(occ, nxt, ps, puv, ox, oy, res, xs[k, t], ys[k, t], math.cos(yaws[k, t]),
                           math.sin(yaws[k, t]), a, b):
                 n += 1
@@ -315,11 +324,12 @@ def _count_hits(xs, ys, yaws, rows, occ, nxt, ps, puv, ox, oy, res, a, b, out): 
 def count_hits(window: ObstacleWindow, xs: np.ndarray, ys: np.ndarray, yaws: np.ndarray, rows: np.ndarray,
                half_length_m: float, half_width_m: float) -> np.ndarray:
     """For the rollouts ``rows``: how many of their poses touch an obstacle at these half-extents (every pose is
-    tested, no early exit). (len(rows),) int64."""
+    tested, no early exit; a pose the distance transform puts beyond reach of every cell counts as clear, as in
+    ``first_collisions``). (len(rows),) int64."""
     rows = np.ascontiguousarray(rows, dtype=np.int64)
     out = np.zeros(len(rows), dtype=np.int64)
     _count_hits(np.ascontiguousarray(xs), np.ascontiguousarray(ys), np.ascontiguousarray(yaws), rows, window.occ,
-                window.next_occ, window.point_start, window.point_uv, window.origin_x_m, window.origin_y_m, window.resolution_m, half_length_m,
+                window.next_occ, window.point_start, window.point_uv, window.dist_m, window.origin_x_m, window.origin_y_m, window.resolution_m, half_length_m,
                 half_width_m, out)
     return out
 

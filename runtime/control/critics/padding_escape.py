@@ -3,8 +3,11 @@
 The controller never lets a rollout go deeper into the padding than the robot already is (it checks the rollouts
 at the padding the current pose clears, see controller.py), so a robot pushed inside by a map update or odometry
 can still move. This critic is what makes it move *out*: when the start is inside the nominal padding, a trajectory
-costs the fraction of its poses whose nominally padded rectangle still touches an obstacle. Zero for everyone
-when the start is clear (the usual case: no extra footprint checks are run then).
+costs the fraction of its poses whose nominally padded rectangle still touches an obstacle. The same measure prices
+the nominal padding where the controller squeezes (rollouts checked at ``squeeze_padding_m`` because only creeps
+clear the nominal padding: a door as wide as the padded footprint in its points): one that enters the padding pays
+for its poses inside instead of being forbidden. Zero for everyone when the rollouts are checked at the nominal
+padding (the usual case: no extra footprint checks are run then).
 """
 from __future__ import annotations
 
