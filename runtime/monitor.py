@@ -37,6 +37,7 @@ class Monitor:
         self.events: collections.deque = collections.deque(maxlen=20)
         self.alive: dict[str, bool] = {}                          # robot -> token present
         self.errors = 0
+        self._backfilled = False
         self.session = open_session(monitor_json5(connect), zenoh_config)
         pattern = robot or "*"
         self._sub = self.session.declare_subscriber(f"hexplore/{pattern}/*", self._on_sample)
@@ -73,6 +74,11 @@ class Monitor:
         self._store(topic, message)
 
     def _store(self, topic: str, message) -> None:
+        if topic == "status" and not self._backfilled:
+            self._backfilled = True             # joined late: the robot's last events stand in for the history
+            if not self.counts["events"] and message.get("last_events"):
+                self._store("events", {"schema": "hexplore.events/1", "stamp_s": message.get("stamp_s"),
+                                       "events": message["last_events"]})
         with self._lock:
             self.latest[topic] = (time.monotonic(), message)
             self.counts[topic] += 1

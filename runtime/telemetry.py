@@ -68,6 +68,8 @@ class Telemetry:
         self._token = self.session.liveliness().declare_token(f"{self.prefix}/alive")
         self._cmd_sub = (self.session.declare_subscriber(f"{self.prefix}/cmd", self._on_command)
                          if config.remote_commands else None)
+        self._replay_events = False             # a first subscriber appeared: send it the latest events
+        self._events_matching = self._pub["events"].declare_matching_listener(self._on_matching)
         self._run = None
         self._notes: list[str] = []                 # remote commands taken, logged as events by the tick
         self.counts = {"maps_sent": 0, "maps_skipped": 0, "commands_accepted": 0, "commands_ignored": 0}
@@ -80,9 +82,10 @@ class Telemetry:
         self._start = None
         self._next_pose = self._next_health = self._next_map = -math.inf
         self._window = _Window()
-        self._events_seen = None
+        self._events_seen, self._last_event = 0, None
         self._goal = self._path = self._snapshot = None
         self._closed = False
+        self._repeat = 0
 
     # --- the tick hook -------------------------------------------------------------------------------------
     def __call__(self, now: float, run) -> None:
@@ -108,10 +111,11 @@ class Telemetry:
         if periodic or auto.goal is not self._goal:
             self._goal = auto.goal
             self._put("goal", self._goal_message(auto, now))
-        if periodic or auto.path is not self._path:
+        if auto.path is not self._path or (periodic and self._repeat % 5 == 0):
             self._path = auto.path
             self._put("path", self._path_message(auto.path))
         if periodic:
+            self._repeat += 1
             self._next_health = max(self._next_health + self.config.health_period_s, now)
             self._put("status", self._status(run, now))
             self._inline_cpu_s += time.thread_time() - t0
@@ -131,15 +135,25 @@ class Telemetry:
         self.published[topic] += 1
 
     def _publish_events(self, rt, now: float) -> None:
-        total = sum(rt.event_counts.values())
-        if self._events_seen is None:
-            self._events_seen = max(0, total - 50)           # the first message: the latest 50 at most
-        new = min(total - self._events_seen, len(rt.events))
-        if new > 0:
-            events = list(rt.events)[-new:]
+        events = rt.events
+        last = events[-1] if events else None
+        if self._replay_events and events:
+            self._replay_events = False
             self._put("events", {"schema": schema_name("events"), "stamp_s": round(now, 6),
-                                 "events": [event_json(e) for e in events]})
-        self._events_seen = total
+                                 "events": [event_json(e) for e in list(events)[-50:]]})
+            self._events_seen, self._last_event = sum(rt.event_counts.values()), last
+            return
+        if last is self._last_event:                         # the usual tick: nothing new (one identity test)
+            return
+        total = sum(rt.event_counts.values())
+        if self._last_event is None and self._events_seen == 0:
+            self._events_seen = max(0, total - 50)           # the first message: the latest 50 at most
+        new = min(total - self._events_seen, len(events))
+        self._events_seen, self._last_event = total, last
+        if new > 0:
+            batch = list(events)[-new:]
+            self._put("events", {"schema": schema_name("events"), "stamp_s": round(now, 6),
+                                 "events": [event_json(e) for e in batch]})
 
     def _goal_message(self, auto, now: float) -> dict:
         g, pose = auto.goal, auto.poses.latest
@@ -195,15 +209,16 @@ class Telemetry:
                         "max_lag_ms": float(lag["max_lag_ms"])},
                 "lidar": {"drops": lidar_drops(lidar), "revolutions": int(lidar.get("revolutions", 0))},
                 "inputs": rt.health.table(now),
-                "cpu": {"process_pct": round(100 * process_s / window_s, 2) if window_s > 0 else 0.0,
-                        "telemetry_pct": round(100 * telemetry_s / window_s, 3) if window_s > 0 else 0.0},
+                "cpu": {"process_pct": _pct(process_s, window_s), "telemetry_pct": _pct(sum(telemetry_s), window_s),
+                        "hook_pct": _pct(telemetry_s[0], window_s), "map_encoder_pct": _pct(telemetry_s[1], window_s),
+                        "zenoh_pct": _pct(telemetry_s[2], window_s)},
                 "memory": {"rss_mb": memory.get("rss_mb"), "peak_rss_mb": memory.get("peak_rss_mb")},
                 "telemetry": dict(self.counts)}
 
     # --- CPU accounting (reported, never used to decide anything) -----------------------------------------
-    def _cpu_now(self) -> tuple[float, float]:
-        """(process CPU s, this publisher's CPU s: tick hook + map worker + zenoh's threads)."""
-        return time.process_time(), self._inline_cpu_s + self._worker_cpu_s + zenoh_threads_cpu_s()
+    def _cpu_now(self) -> tuple[float, tuple[float, float, float]]:
+        """(process CPU s, this publisher's CPU s: (tick hook, map worker, zenoh's threads))."""
+        return time.process_time(), (self._inline_cpu_s, self._worker_cpu_s, zenoh_threads_cpu_s())
 
     # --- other threads ------------------------------------------------------------------------------------
     def _map_worker(self) -> None:
@@ -232,6 +247,10 @@ class Telemetry:
             self._map_pub.put(png, attachment=meta)
             self.counts["maps_sent"] += 1
             self.published["map"] += 1
+
+    def _on_matching(self, status) -> None:
+        if status.matching:
+            self._replay_events = True
 
     def _on_query(self, query) -> None:
         latest = self._latest_map
@@ -280,46 +299,61 @@ class _Window:
 
     def reset(self, now: float, loop_hz: float, cpu: tuple[float, float]) -> None:
         self.period_s = 1.0 / loop_hz
+        self.late_s, self.overrun_s = 1.1 * self.period_s, 2.0 * self.period_s
         self.start, self.last, self.cpu = now, now, cpu
         self.ticks = self.late = self.overruns = 0
         self.max_interval_s = 0.0
 
     def tick(self, now: float) -> None:
         dt = now - self.last
-        if self.ticks or dt > 0:
-            self.ticks += 1
-            self.late += dt > 1.1 * self.period_s
-            self.overruns += dt > 2.0 * self.period_s
-            self.max_interval_s = max(self.max_interval_s, dt)
         self.last = now
+        self.ticks += 1
+        if dt > self.late_s:
+            self.late += 1
+            if dt > self.overrun_s:
+                self.overruns += 1
+            if dt > self.max_interval_s:
+                self.max_interval_s = dt
 
     def take(self, now: float, cpu: tuple[float, float]) -> dict:
         window = now - self.start
         out = {"target_hz": round(1.0 / self.period_s, 3), "rate_hz": round(self.ticks / window, 2) if window > 0
                else 0.0, "late": self.late, "overruns": self.overruns,
-               "max_interval_ms": round(1e3 * self.max_interval_s, 3), "window_s": window,
-               "cpu_s": (cpu[0] - self.cpu[0], cpu[1] - self.cpu[1])}
+               "max_interval_ms": round(1e3 * max(self.max_interval_s, self.period_s if self.ticks else 0.0), 3),
+               "window_s": window,
+               "cpu_s": (cpu[0] - self.cpu[0], tuple(b - a for a, b in zip(self.cpu[1], cpu[1])))}
         self.start, self.cpu = now, cpu
         self.ticks = self.late = self.overruns = 0
         self.max_interval_s = 0.0
         return out
 
 
-def zenoh_threads_cpu_s() -> float:
-    """CPU seconds of this process's zenoh runtime threads (Linux /proc; 0 elsewhere)."""
-    total = 0
-    try:
-        tids = os.listdir("/proc/self/task")
-    except OSError:
-        return 0.0
-    for tid in tids:
+def _pct(cpu_s: float, window_s: float) -> float:
+    return round(100 * cpu_s / window_s, 3) if window_s > 0 else 0.0
+
+
+_ZENOH_TIDS: dict = {"tids": [], "listed_s": -1e9}
+
+
+def zenoh_threads_cpu_s(relist_s: float = 10.0) -> float:
+    """CPU seconds of this process's zenoh runtime threads (Linux /proc schedstat, in ns; 0 elsewhere). The thread
+    list is read again every ``relist_s`` (CPU seconds of the process), not at every call."""
+    if time.process_time() - _ZENOH_TIDS["listed_s"] > relist_s:
+        _ZENOH_TIDS["listed_s"] = time.process_time()
+        tids = []
         try:
-            with open(f"/proc/self/task/{tid}/stat") as fh:
-                stat = fh.read()
+            for tid in os.listdir("/proc/self/task"):
+                with open(f"/proc/self/task/{tid}/comm") as fh:
+                    if fh.read().startswith(ZENOH_THREADS):
+                        tids.append(tid)
         except OSError:
+            pass
+        _ZENOH_TIDS["tids"] = tids
+    total_ns = 0
+    for tid in _ZENOH_TIDS["tids"]:
+        try:
+            with open(f"/proc/self/task/{tid}/schedstat") as fh:
+                total_ns += int(fh.read().split()[0])
+        except (OSError, ValueError, IndexError):
             continue
-        name = stat[stat.index("(") + 1:stat.rindex(")")]
-        if name.startswith(ZENOH_THREADS):
-            fields = stat[stat.rindex(")") + 2:].split()
-            total += int(fields[11]) + int(fields[12])          # utime, stime (clock ticks)
-    return total / os.sysconf("SC_CLK_TCK")
+    return total_ns / 1e9

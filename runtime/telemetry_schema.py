@@ -19,8 +19,8 @@ KEYS = {       # under hexplore/<robot>/
     "health": "JSON, every health_period_s: loop rates, lag, overruns, drops, CPU, RSS, supervisor state",
     "status": "JSON, every health_period_s: what the terminal monitor shows (state, goal source, last events)",
     "goal": "JSON, on change and every health_period_s: the active goal and who chose it",
-    "path": "JSON, on change and every health_period_s: the A* path being followed",
-    "events": "JSON, as they happen: a batch of runtime events (faults, recoveries, goals)",
+    "path": "JSON, on change and every 5 health periods: the A* path being followed",
+    "events": "JSON, as they happen: a batch of runtime events; the latest 50 again when a first subscriber appears",
     "map": "PNG bytes (8-bit grey, row 0 = top = +y), every map_period_s when changed; attachment: JSON MAP_META",
     "map/latest": "queryable: replies with the latest map (PNG payload, MAP_META attachment)",
     "alive": "liveliness token: present while the robot's telemetry session is up",
@@ -105,7 +105,10 @@ SCHEMAS: dict[str, dict] = {
         "inputs": ("object", "s", "per input: age_s (null = never), timeout_s, valid, count"),
         "cpu": {
             "process_pct": ("number", "%", "the whole process (all threads) over the window, 100 = one core"),
-            "telemetry_pct": ("number", "%", "this publisher's own threads (tick hook, map worker, zenoh's)"),
+            "telemetry_pct": ("number", "%", "this publisher: the three below together"),
+            "hook_pct": ("number", "%", "its tick hook, on the main tick's thread"),
+            "map_encoder_pct": ("number", "%", "its map PNG worker thread"),
+            "zenoh_pct": ("number", "%", "zenoh's runtime threads (acc-, app-, net-, rx-, tx-)"),
         },
         "memory": {
             "rss_mb": ("number?", "MB", "resident set now"), "peak_rss_mb": ("number?", "MB", "its peak"),
