@@ -120,7 +120,7 @@ class LiveRun:
                 for source in self.event_sources:
                     for e in source():
                         rt._emit(e)
-                self._observe(now)
+                self._observe(self.clock.now())        # after the tick: a long step must not look instant
                 phases.setdefault(rt.supervisor.state.value, round(now - start, 3))
                 if now >= next_mem:
                     memory.append((round(now - start, 1), rss_mb().get("rss_mb")))
