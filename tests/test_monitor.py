@@ -147,3 +147,27 @@ def test_foxglove_websocket_client_and_the_mcap_see_map_pose_and_events(robot, t
     assert seen["/health"]["schema"] == "hexplore.health/1"
     goal = seen["/goal"]
     assert goal.entities and goal.entities[0].texts[0].text == "frontier"
+
+
+def test_the_realtime_simulator_publishes_the_same_telemetry(tmp_path):
+    """`hexplore sim --mode realtime` with [telemetry] on: `hexplore monitor --once --snapshot` gets pose, health and
+    a map picture from it (the simulator attaches the same publisher as `hexplore run`)."""
+    port = free_tcp_port()
+    config = tmp_path / "sim_telemetry.toml"
+    config.write_text((REPO / "configs" / "sim.toml").read_text()
+                      .replace("enabled = false                 # true: publish", "enabled = true                  # publish")
+                      .replace('listen = ["tcp/127.0.0.1:7447"]', f'listen = ["tcp/127.0.0.1:{port}"]'))
+    sim = subprocess.Popen([sys.executable, "-m", "runtime.cli", "sim", "--mode", "realtime", "--sensor", "scan2d",
+                            "--explorer", "frontier", "--map", str(REPO / "drivers/sim/maps/dm_train_img_1605_c10.yaml"),
+                            "--config", str(config), "--max-sim-s", "90", "--out", str(tmp_path / "out")],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO, env=_env())
+    try:
+        snap = tmp_path / "map.png"
+        done = monitor("--connect", f"tcp/127.0.0.1:{port}", "--robot", "sim", "--once", "--snapshot", str(snap),
+                       "--timeout-s", "60")
+    finally:
+        stop_proc(sim)
+    assert done.returncode == 0, done.stderr
+    assert "hexplore/sim" in done.stdout and "pose   x " in done.stdout, done.stdout
+    picture = cv2.imread(str(snap), cv2.IMREAD_COLOR)
+    assert picture is not None and ((picture[..., 1] > 150) & (picture[..., 2] < 60)).sum() > 50   # the robot

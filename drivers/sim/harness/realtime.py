@@ -238,6 +238,7 @@ class RealtimeSim:
         self.truth_path = self.dir / "truth.json"
         self.proc: subprocess.Popen | None = None
         self.runtime: Runtime | None = None
+        self.telemetry = None
         self.needs_link = sim.sensor == "scan2d" or spec.localization == "truth"
 
     # ------------------------------------------------------------------------------------------------ the run
@@ -260,6 +261,8 @@ class RealtimeSim:
                 recorder.close(result)
             return result
         finally:
+            if self.telemetry is not None:
+                self.telemetry.close()
             self._end_child()
             if ep is not None:
                 ep.close()
@@ -294,6 +297,9 @@ class RealtimeSim:
                             localization=localization, seed=spec.seed, loop_hz=1.0 / spec.tick_s, **inputs)
         self.runtime = self.live.runtime
         self.live.before_step = truth_feeder(self.runtime, ep.link, self.sim.sensor == "packets")
+        if self.settings.telemetry.enabled:          # [telemetry] on: the same publisher as hexplore run's
+            from runtime.telemetry import attach
+            self.telemetry = attach(self.live, self.settings.telemetry)
         return packets, recorder
 
     def _handshake(self, ep: _Endpoints, clock: ScaledClock) -> float:
