@@ -88,7 +88,11 @@ class Telemetry:
         self._repeat = 0
 
     # --- the tick hook -------------------------------------------------------------------------------------
+    paused = False          # True: the observer returns at once (the with/without measurement of one run)
+
     def __call__(self, now: float, run) -> None:
+        if self.paused:
+            return
         t0 = time.thread_time()
         if self._run is None:
             self._run, self._start = run, now
