@@ -471,10 +471,16 @@ def test_a_can_bus_group_that_does_not_resolve_is_one_line(tmp_path):
 def test_sigterm_on_a_lockstep_sim_is_one_line(tmp_path):
     import signal
     import time
-    proc = subprocess.Popen([sys.executable, "-m", "runtime.cli", "sim", "--map", M, "--explorer", "frontier"],
-                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    rec = tmp_path / "rec"
+    proc = subprocess.Popen([sys.executable, "-m", "runtime.cli", "sim", "--map", M, "--explorer", "frontier",
+                             "--record", str(rec)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(4.0)
+        # the run lasts ~2 s of wall once it starts: signal it as soon as its recording grows (it is in the loop)
+        end = time.monotonic() + 120
+        while time.monotonic() < end and proc.poll() is None and not (
+                (rec / "lidar.pcap").exists() and (rec / "lidar.pcap").stat().st_size > 100_000):
+            time.sleep(0.02)
+        assert proc.poll() is None, "the run ended before it could be signalled"
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=30)
     finally:

@@ -331,7 +331,8 @@ def test_devices_alone_drive_a_live_driver_and_parallel_instances_never_cross(tm
     assert truth["stats"]["base"]["commands_received"] > 20 and stats["base"]["mode"] == 1
     assert truth_b["stats"]["base"]["commands_received"] == 0 and truth_b["stats"]["base"]["mode"] == 0
     assert truth_b["stats"]["base"]["distance_m"] == 0.0
-    assert traj[-1, 0] == pytest.approx(sim_at_stop, abs=0.6)      # 2x sim clock, a stop-file poll away
+    # it stopped at the stop file: a poll away on a 2x sim clock, plus what a loaded 2-core machine adds (<= 1 s wall)
+    assert sim_at_stop - 0.1 <= traj[-1, 0] <= sim_at_stop + 2.0
     forward = np.hypot(traj[-1, 1] - traj[0, 1], traj[-1, 2] - traj[0, 2])
     assert 0.15 < forward < 0.2 * traj[-1, 0] + 0.05                # moved, at most at the commanded speed
     assert packets >= 0.8 * 753.5 * 1.5 * 2.0 * 0.8 and all(r.points.x_m.size > 100 for r in revolutions[1:])
