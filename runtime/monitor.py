@@ -197,7 +197,8 @@ def world_to_pixel(meta: dict, x_m: float, y_m: float, scale: int) -> tuple[int,
 def draw_snapshot(image: MapImage, pose: dict | None, path: dict | None, goal: dict | None,
                   min_side_px: int = 600):
     """The map (BGR) scaled up to ``min_side_px`` (integer factor, at most 8) with the path (blue), the goal
-    (red, its source written beside it) and the robot (green disc + heading) drawn; None if the PNG is bad."""
+    (red, its source written beside it, drawn last) and the robot (green disc + heading) drawn; None if the PNG is
+    bad."""
     import cv2
     import numpy as np
     grey = cv2.imdecode(np.frombuffer(image.png, np.uint8), cv2.IMREAD_GRAYSCALE)
@@ -211,11 +212,6 @@ def draw_snapshot(image: MapImage, pose: dict | None, path: dict | None, goal: d
     if path and path.get("xy_m"):
         pts = np.array([world_to_pixel(meta, x, y, scale) for x, y in path["xy_m"]], np.int32)
         cv2.polylines(bgr, [pts.reshape(-1, 1, 2)], False, (255, 120, 0), max(1, px // 2 + 1), cv2.LINE_AA)
-    if goal and goal.get("active"):
-        g = world_to_pixel(meta, goal["x_m"], goal["y_m"], scale)
-        cv2.drawMarker(bgr, g, (0, 0, 230), cv2.MARKER_TILTED_CROSS, 6 * px, max(1, px // 2 + 1))
-        cv2.putText(bgr, str(goal.get("source")), (g[0] + 4 * px, g[1] - 2 * px), cv2.FONT_HERSHEY_SIMPLEX,
-                    0.5, (0, 0, 230), 1, cv2.LINE_AA)
     if pose:
         c = world_to_pixel(meta, pose["x_m"], pose["y_m"], scale)
         radius = max(3, int(round(scale * 0.3 / meta["resolution"])))     # the 0.3 m body
@@ -223,6 +219,12 @@ def draw_snapshot(image: MapImage, pose: dict | None, path: dict | None, goal: d
                              pose["y_m"] + 0.5 * math.sin(pose["yaw_rad"]), scale)
         cv2.circle(bgr, c, radius, (0, 170, 0), -1, cv2.LINE_AA)
         cv2.line(bgr, c, tip, (0, 90, 0), max(1, px // 2 + 1), cv2.LINE_AA)
+    # the goal over the robot: a robot about to reach it must not hide it
+    if goal and goal.get("active"):
+        g = world_to_pixel(meta, goal["x_m"], goal["y_m"], scale)
+        cv2.drawMarker(bgr, g, (0, 0, 230), cv2.MARKER_TILTED_CROSS, 6 * px, max(1, px // 2 + 1))
+        cv2.putText(bgr, str(goal.get("source")), (g[0] + 4 * px, g[1] - 2 * px), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.5, (0, 0, 230), 1, cv2.LINE_AA)
     return bgr
 
 
