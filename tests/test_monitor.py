@@ -32,14 +32,32 @@ def test_once_with_snapshot_gets_pose_health_and_a_map_picture(robot, tmp_path):
     assert done.returncode == 0, done.stderr
     out = done.stdout
     assert f"hexplore/{ROBOT}" in out and "[alive]" in out and "state exploring" in out, out
-    assert "pose   x " in out and "goal   frontier" in out and "loops  tick" in out and "map    " in out, out
+    assert "pose   x " in out and "goal   " in out and "loops  tick" in out and "map    " in out, out
     picture = cv2.imread(str(snap), cv2.IMREAD_COLOR)
     assert picture is not None and min(picture.shape[:2]) >= 600
     b, g, r = (picture[..., i].astype(int) for i in range(3))
     assert ((g > 150) & (r < 60) & (b < 60)).sum() > 50          # the robot, green
+    assert ((r == 254) & (g == 254) & (b == 254)).sum() > 1000   # free space mapped
+    # (the goal and the path are drawn when their messages have come: they are published on change and every
+    # few seconds, so --once may end before them; test_the_snapshot_draws_pose_path_and_goal checks the drawing)
+
+
+def test_the_snapshot_draws_pose_path_and_goal():
+    from runtime.monitor import MapImage, draw_snapshot
+    tri = np.full((100, 120), 205, np.uint8)
+    tri[20:80, 10:110] = 254
+    ok, png = cv2.imencode(".png", tri)
+    meta = {"resolution": 0.05, "origin_x_m": -1.0, "origin_y_m": -2.0, "width": 120, "height": 100}
+    pose = {"x_m": 0.0, "y_m": 0.0, "yaw_rad": 0.5}
+    path = {"xy_m": [[0.0, 0.0], [1.0, 0.3], [2.0, 0.5]]}
+    goal = {"active": True, "x_m": 2.0, "y_m": 0.5, "source": "dqn"}
+    picture = draw_snapshot(MapImage(png.tobytes(), meta), pose, path, goal)
+    b, g, r = (picture[..., i].astype(int) for i in range(3))
+    assert ((g > 150) & (r < 60) & (b < 60)).sum() > 50          # the robot, green
     assert ((r > 200) & (g < 60) & (b < 60)).sum() > 5           # the goal, red
     assert ((b > 200) & (r < 60)).sum() > 5                      # the path, blue
-    assert ((r == 254) & (g == 254) & (b == 254)).sum() > 1000   # free space mapped
+    near = draw_snapshot(MapImage(png.tobytes(), meta), pose, None, {**goal, "x_m": 0.1, "y_m": 0.0})
+    assert ((near[..., 2] > 200) & (near[..., 1] < 60) & (near[..., 0] < 60)).sum() > 5   # a goal at the robot shows
 
 
 def test_once_fails_in_one_line_when_nothing_arrives(tmp_path):
