@@ -289,8 +289,10 @@ def test_a_free_border_is_a_wall_for_rays_and_moves(tmp_path):
 
 
 def test_the_demo_map_still_loads_and_starts(here):
+    from drivers.sim.harness.commands import DEMO_MAP
     from runtime.mapping.mapio import check_start, load_map
-    check_start(load_map(DEMO))
+    assert str(DEMO_MAP.resolve()) == str(DEMO) and DEMO_MAP.exists()     # the map `hexplore demo` runs
+    check_start(load_map(DEMO_MAP))
 
 
 # ------------------------------------------------------------------------ 5. lidar info on a capture without data

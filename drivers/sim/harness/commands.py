@@ -26,7 +26,7 @@ from runtime.cli import (CliError, fraction, json_dumps, lazy_subparser, non_neg
 
 MODES = ("lockstep", "realtime")          # runs.MODES / runs.SENSORS (kept here so that --help imports no numpy)
 SENSORS = ("packets", "scan2d")
-DEMO_MAP = Path(__file__).resolve().parent / "maps" / "dm_train_img_1605_c10.yaml"
+DEMO_MAP = Path(__file__).resolve().parents[1] / "maps" / "dm_train_img_1605_c10.yaml"     # drivers/sim/maps
 KEEP_UP_FRACTION = 0.5                    # realtime: control cycles per sim second below this share of nominal fail
 
 
