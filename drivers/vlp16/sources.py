@@ -6,6 +6,7 @@ does not know which one it is fed by.
 from __future__ import annotations
 
 import collections
+import heapq
 import select
 import socket
 import struct
@@ -131,14 +132,22 @@ class UdpSource:
         if not self._sockets:
             return []
         ready, _, _ = select.select(self._sockets, [], [], max(0.0, timeout_s))
-        out: list[Packet] = []
+        # one offset from the realtime clock (the kernel's stamps) to the injected one per read: per packet, a
+        # preemption between the two clock reads would shift stamps by milliseconds and could reorder packets
+        offset = self.clock.now() - self._realtime()
+        batches: list[list[Packet]] = []
+        budget = max_packets
         for sock in ready:
-            out.extend(self._drain(sock, max_packets - len(out)))
-        if len(ready) > 1:
-            out.sort(key=lambda p: p.stamp_s)
+            batches.append(self._drain(sock, budget, offset))
+            budget -= len(batches[-1])
+        out = batches[0] if len(batches) == 1 else \
+            list(heapq.merge(*batches, key=lambda p: p.stamp_s))    # both streams by time, each in arrival order
+        now = self.clock.now()                  # a realtime-clock step must not put a packet in the future
+        if out and out[-1].stamp_s > now:
+            out = [p if p.stamp_s <= now else Packet(now, p.payload, p.port) for p in out]
         return out
 
-    def _drain(self, sock: socket.socket, budget: int) -> list[Packet]:
+    def _drain(self, sock: socket.socket, budget: int, offset_s: float) -> list[Packet]:
         out: list[Packet] = []
         port = sock.getsockname()[1]
         while len(out) < budget:
@@ -146,16 +155,17 @@ class UdpSource:
                 data, anc, flags, _ = sock.recvmsg(_MAX_DATAGRAM, _ANC_SIZE)
             except (BlockingIOError, InterruptedError):
                 break
-            now_mono, now_real = self.clock.now(), self._realtime()
-            stamp = now_mono
+            stamp = None
             for level, kind, value in anc:
                 if level != socket.SOL_SOCKET:
                     continue
                 if kind == SO_TIMESTAMPNS and len(value) >= 16:
                     sec, nsec = struct.unpack("qq", value[:16])
-                    stamp = now_mono - max(0.0, now_real - (sec + nsec * 1e-9))
+                    stamp = sec + nsec * 1e-9 + offset_s
                 elif kind == SO_RXQ_OVFL and len(value) >= 4:
                     self._note_drops(port, struct.unpack("I", value[:4])[0])
+            if stamp is None:                    # no kernel stamp: the time it was read
+                stamp = self.clock.now()
             if flags & socket.MSG_TRUNC:
                 self.stats["truncated"] += 1
                 continue
