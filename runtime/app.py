@@ -10,7 +10,7 @@ One ``step(now)`` reads inputs, decides and sends: the base's frames and the lid
 updated and the explorer asked, DWA runs when its 20 Hz slot is due and the supervisor lets the command through or
 not. Stepped (lock-step, replay), the driver's 50 Hz slot is ticked at the end of the same step, so the command
 decided at t goes out at t; what that send returns reaches the supervisor there too. Threaded (the robot), the
-driver's own 50 Hz slot sends it 0-20 ms later. The caller owns time: ``run_paced`` drives it on a real (or
+driver's own 50 Hz slot sends it 0-20 ms later. The caller owns time: ``LiveRun`` (runtime/live.py) drives it on a real (or
 scaled) clock, the lock-step simulator calls it after each simulated tick, replay on the capture's clock. Events go to ``event_sink`` and to a bounded buffer, never to a list that grows for hours.
 """
 from __future__ import annotations
@@ -28,7 +28,6 @@ from drivers.vlp16.pipeline import Vlp16FrontEnd
 from drivers.vlp16.sources import PacketSource
 
 from .autonomy import Autonomy
-from .clock import Clock, RateKeeper
 from .control.controller import DwaController
 from .explore.base import Explorer, make_explorer, resolve
 from .inputs import InlineLidar, ScanInput, ScanSource
@@ -106,16 +105,9 @@ class Runtime:
         self._shut_down = False
 
     def _explorer(self, name: str, seed: int) -> Explorer:
-        """The named explorer; one whose model is missing or corrupt (``dqn`` raises ``ModelRefused``, a broken
-        file may raise anything) is replaced by ``frontier`` with a ``model_refused`` event, never a crash. An
-        unknown name is still the caller's error."""
-        resolve(name)
-        try:
-            return make_explorer(name, self.settings.explore, seed)
-        except Exception as exc:
-            detail = f"{name} cannot load its model ({' '.join(str(exc).split())}); running frontier only"
-            self._pending.append(Event(0.0, "runtime", "model_refused", detail, Severity.ERROR))
-            return make_explorer("frontier", self.settings.explore, seed)
+        chooser, events = explorer_or_frontier(name, self.settings, seed)
+        self._pending += events
+        return chooser
 
     # ------------------------------------------------------------------ state
     @property
@@ -230,7 +222,8 @@ class Runtime:
     def _budget_events(self) -> None:
         decisions = self.autonomy.decisions
         total = self.autonomy.decisions_made
-        for d in list(decisions)[max(0, len(decisions) - (total - self._decisions_seen)):]:
+        new = min(total - self._decisions_seen, len(decisions))      # usually 0: nothing to look at, nothing copied
+        for d in (decisions[-k] for k in range(new, 0, -1)):
             budget = BUDGETS_MS.get(d.source) or (BUDGETS_MS["rescue"] if d.source == "frontier" else None)
             if budget is not None and d.ms > budget[1]:
                 self._emit(Event(d.stamp_s, "autonomy", "budget_overrun",
@@ -263,15 +256,14 @@ class Runtime:
             close()
 
 
-def run_paced(runtime, clock: Clock, rate_hz: float, until: Callable[[float], bool]) -> RateKeeper:
-    """Step ``runtime`` at ``rate_hz`` on ``clock`` until ``until(now)`` is true; returns the rate keeper's lag
-    statistics. This is the only loop that sleeps."""
-    keeper = RateKeeper(rate_hz, clock)
-    while True:
-        now = clock.now()
-        if until(now):
-            break
-        runtime.step(now)
-        keeper.keep_time()
-    runtime.shutdown(clock.now())
-    return keeper
+def explorer_or_frontier(name: str, settings: Settings, seed: int) -> tuple[Explorer, list[Event]]:
+    """The named explorer; one whose model is missing or corrupt (``dqn`` raises ``ModelRefused``, a broken file may
+    raise anything) is replaced by ``frontier`` with a ``model_refused`` event, never a crash. An unknown name is
+    still the caller's error (``resolve`` raises)."""
+    resolve(name)
+    try:
+        return make_explorer(name, settings.explore, seed), []
+    except Exception as exc:
+        detail = f"{name} cannot load its model ({' '.join(str(exc).split())}); running frontier only"
+        return make_explorer("frontier", settings.explore, seed), [Event(0.0, "runtime", "model_refused", detail,
+                                                                          Severity.ERROR)]

@@ -39,10 +39,8 @@ class InlineLidar:
         self.source, self.front = source, front
         self.on_scan, self.on_packet = on_scan, on_packet
         self.revolutions = 0
-        self.step_s = 0.0                   # perf_counter seconds spent decoding (profiling only)
 
     def take(self) -> list[Revolution]:
-        t0 = time.perf_counter()
         packets = self.source.read(100_000, 0.0)
         if self.on_packet is not None:
             for p in packets:
@@ -52,7 +50,6 @@ class InlineLidar:
             if self.on_scan is not None:
                 self.on_scan(r.stamp_s)
         self.revolutions += len(revs)
-        self.step_s += time.perf_counter() - t0
         return revs
 
     def take_events(self) -> list[Event]:

@@ -22,7 +22,6 @@ from __future__ import annotations
 import collections
 import os
 import threading
-import time
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -183,8 +182,3 @@ def install_signals(run: LiveRun) -> Callable[[], None]:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return restore
-
-
-def wall_time() -> float:
-    """For reports only (the wall duration of a run), never for control."""
-    return time.perf_counter()

@@ -14,8 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .clock import MonotonicClock
-from .config import ConfigError
-from .messages import Event, Severity
+from .messages import Event
 from .settings import Settings, load_settings
 
 FOREIGN_TABLES = ("sim", "replay")      # other tools' tables a runtime config may carry
@@ -54,19 +53,13 @@ def resolve_settings(request: RunRequest) -> Settings:
 
 
 def choose_explorer(name: str, settings: Settings, seed: int) -> tuple[object, list[Event]]:
-    """The explorer, built once. A learned explorer whose model is missing or corrupt becomes ``frontier`` with an
-    event, never a crash (the hybrid does so itself); an unknown name is the user's error."""
-    from .explore.base import make_explorer, resolve
+    """The explorer, built once (frontier with a ``model_refused`` event when its model is unusable); an unknown
+    name is the user's error, in one line."""
+    from .app import explorer_or_frontier
     try:
-        resolve(name)
-    except Exception as exc:
+        return explorer_or_frontier(name, settings, seed)
+    except ValueError as exc:                    # UnknownExplorer
         raise ValueError(f"explorer {name!r}: {' '.join(str(exc).split())}") from None
-    try:
-        return make_explorer(name, settings.explore, seed), []
-    except Exception as exc:       # ModelRefused and anything a broken model file raises
-        detail = f"{name} cannot load its model ({' '.join(str(exc).split())}); running frontier only"
-        return make_explorer("frontier", settings.explore, seed), [Event(0.0, "runtime", "model_refused", detail,
-                                                                          Severity.ERROR)]
 
 
 class EventLog:
@@ -119,16 +112,13 @@ def robot_run(request: RunRequest) -> dict:
     from .service import ServiceWatchdog
     from .warmup import warm_up
 
-    try:
-        settings = resolve_settings(request)
-    except ConfigError:
-        raise
+    settings = resolve_settings(request)
     explorer, early_events = choose_explorer(request.explorer, settings, request.seed)
     warm_s = warm_up("frontier" if early_events else request.explorer, settings)
     clock = MonotonicClock()
     out = Path(request.out)
     log = EventLog(out / "events.jsonl")
-    recorder = _recorder(request, settings, clock, log)
+    recorder = _recorder(request, settings, clock)
     sink = log if recorder is None else _tee(log, recorder.event)
     lidar_cfg = settings.lidar
     udp = UdpSource(lidar_cfg.bind_address, lidar_cfg.data_port, lidar_cfg.position_port, lidar_cfg.rcvbuf_bytes,
@@ -174,7 +164,7 @@ def _tee(a, b):
     return sink
 
 
-def _recorder(request: RunRequest, settings: Settings, clock, log):
+def _recorder(request: RunRequest, settings: Settings, clock):
     """``--record DIR``: lidar pcap + CAN candump (both directions), events, the resolved config and the model's
     hash (runtime/recording.py). Files are stamped on the wall clock's epoch + the run's monotonic clock."""
     if request.record is None:
