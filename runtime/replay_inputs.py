@@ -111,11 +111,7 @@ def lidar_stream(paths: list[Path], origin_s: float, ports: tuple[int, int], sta
                 if port not in ports:
                     stats.other_port += 1
                     continue
-                t = to_us(rec.stamp_s, origin_s)
-                if t < last:
-                    stats.out_of_order += 1
-                    t = last
-                last = t
+                t = last = not_before(to_us(rec.stamp_s, origin_s), last, stats)
                 if port == position_port:
                     stats.position_packets += 1
                 else:
@@ -129,6 +125,15 @@ def lidar_stream(paths: list[Path], origin_s: float, ports: tuple[int, int], sta
         if reader.corrupt:
             stats.corrupt_files.append(p.name)
         stats.skipped.update({k: v for k, v in reader.stats.items() if k.startswith("skipped")})
+
+
+def not_before(t: int, last: int, stats) -> int:
+    """A stamp that went back in time is counted (``stats.out_of_order``) and held at the last one: the streams
+    stay in order."""
+    if t < last:
+        stats.out_of_order += 1
+        return last
+    return t
 
 
 def can_stream(paths: list[Path], origin_s: float, stats: CanStats) -> Iterator[tuple[int, can.Message]]:
@@ -146,11 +151,7 @@ def can_stream(paths: list[Path], origin_s: float, stats: CanStats) -> Iterator[
                 if not item.is_rx:
                     stats.frames_tx_recorded += 1
                     continue
-                t = to_us(item.timestamp, origin_s)
-                if t < last:
-                    stats.out_of_order += 1
-                    t = last
-                last = t
+                t = last = not_before(to_us(item.timestamp, origin_s), last, stats)
                 stats.frames_rx += 1
                 yield t, item
         except LogError as exc:
