@@ -110,12 +110,21 @@ def robot_run(request: RunRequest) -> dict:
     from .run_report import write_outputs
     from .telemetry import attach as attach_telemetry
     from .service import ServiceWatchdog
-    from .warmup import warm_up
+    from .warmup import LateCompiles, release_compiler_pages, warm_up, warm_up_in_child
 
     settings = resolve_settings(request)
     explorer, early_events = choose_explorer(request.explorer, settings, request.seed)
-    warm_s = warm_up("frontier" if early_events else request.explorer, settings)
+    warmed = "frontier" if early_events else request.explorer
+    t0 = time.perf_counter()
+    child_failed = warm_up_in_child(warmed, settings)        # a cold cache is compiled there, not in this process
+    if child_failed is not None:
+        early_events = [*early_events, Event(0.0, "runtime", "warmup_child_failed", child_failed)]
+    release_compiler_pages()                                 # LLVM's text, touched at import
+    warm_up(warmed, settings)                                # loads what the child compiled
+    release_compiler_pages()                                 # ... and by the loads; the loops never run it
+    warm_s = time.perf_counter() - t0
     clock = MonotonicClock()
+    late_compiles = LateCompiles(clock)
     out = Path(request.out)
     log = EventLog(out / "events.jsonl")
     recorder = _recorder(request, settings, clock)
@@ -134,6 +143,7 @@ def robot_run(request: RunRequest) -> dict:
         run = LiveRun(settings, explorer, clock, bus_factory=bus_factory, packets=udp, seed=request.seed,
                       event_sink=sink, on_packet=None if recorder is None else recorder.lidar, max_s=request.max_s,
                       linger=request.linger)
+        run.event_sources.append(late_compiles.take_events)
         if recorder is not None:
             run.event_sources.append(recorder.take_events)
         telemetry = attach_telemetry(run, settings.telemetry)          # [telemetry]: None when off
@@ -148,6 +158,7 @@ def robot_run(request: RunRequest) -> dict:
             watchdog.stopping()
         summary = write_outputs(out, run, result, request, warm_s=warm_s, wall_s=time.perf_counter() - wall0)
     finally:
+        late_compiles.close()
         if telemetry is not None:
             telemetry.close()
         udp.close()

@@ -72,6 +72,7 @@ def test_run_explores_a_small_map_against_sim_devices_over_udp_and_multicast_can
     events = [json.loads(line) for line in (tmp_path / "out" / "events.jsonl").read_text().splitlines()]
     kinds = [e["kind"] for e in events]
     assert "can_mode" in kinds and "returned" in kinds
+    assert "late_compile" not in kinds and "warmup_child_failed" not in kinds    # every kernel was warmed
     assert all(set(e) == {"t", "source", "kind", "detail", "severity"} for e in events)
     meta = load_map(tmp_path / "out" / "map.yaml")
     assert set(map(int, set(meta.tri.ravel().tolist()))) <= {0, 205, 254}

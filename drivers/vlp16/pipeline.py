@@ -86,3 +86,29 @@ class Vlp16FrontEnd:
             severity = Severity.INFO if pos.pps_status == 2 else Severity.WARNING
             self._events.append(Event(p.stamp_s, "vlp16", "pps_status", f"PPS {pos.pps_name}", severity))
         self.position = pos
+
+
+def warm_up(config: Vlp16Config | None = None) -> int:
+    """Run the front end once on two revolutions of synthetic packets, single and dual return, so the decoder's
+    kernels are compiled (or loaded from numba's cache) before the robot's first packet; returns the revolutions
+    assembled. The packets are ``bytes``, as a socket delivers them: the kernels see the same read-only buffers."""
+    from .encode import encode_data_packet, steady_azimuths
+    from . import packets as pk
+
+    front = Vlp16FrontEnd(config)
+    distance = np.full((pk.BLOCKS_PER_PACKET, 32), 1000, np.uint16)      # 2 m
+    distance[:, ::5] = 0                                                 # some no-returns
+    per_packet_s = pk.BLOCKS_PER_PACKET * 2 * pk.FIRING_SEQUENCE_US * 1e-6
+    revolutions = 0
+    for mode in (pk.RETURN_STRONGEST, pk.RETURN_DUAL):
+        dual = mode == pk.RETURN_DUAL
+        step_cdeg = per_packet_s / (2 if dual else 1) * 600.0 / 60.0 * pk.AZIMUTH_UNITS
+        batch = []
+        for i in range(int(2.2 * pk.AZIMUTH_UNITS / step_cdeg)):
+            toh_us = int(i * per_packet_s * 1e6 / (2 if dual else 1))
+            payload = encode_data_packet(steady_azimuths(i * step_cdeg, dual=dual), distance, toh_us=toh_us,
+                                         return_mode=mode)
+            batch.append(Packet(toh_us * 1e-6, payload, front.config.data_port))
+        for start in range(0, len(batch), 40):
+            revolutions += len(front.step(batch[start:start + 40]))
+    return revolutions

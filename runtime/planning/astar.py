@@ -222,4 +222,4 @@ def warm_up() -> None:
     lut = cost_lut(PlannerConfig())
     s = _Search(_Workspace((4, 4)), lethal, cost, lut, (0, 0), (3, 3), 1.0)
     s.run(100)
-    kernels.prune(s.cells(), lethal, cost, lut)
+    kernels.prune(s.cells(), lethal, cost, lut, PlannerConfig().prune_keep_cost)    # the argument plan() passes
