@@ -365,13 +365,12 @@ def test_run_refuses_an_endpoint_it_cannot_listen_on_in_one_line(tmp_path):
 
 # ------------------------------------------------------------------------------- with and without, back to back
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="issue 11, open: measured +10.4 % in one run (window noise about +-4 %), "
-                                        "target 5 %; the publisher's self-accounted share is 2.6-3.8 %")
 def test_telemetry_costs_at_most_five_percent_with_and_without_in_the_same_run(tmp_path):
     """The issue's number, with and without in one run: `hexplore run`'s loops in this process exploring the big
     map against `hexplore sim devices`, a `hexplore monitor` subscribed from another process, and the publisher
-    paused and resumed in alternating 4 s windows (the workload drifts as the robot explores, returns and parks;
-    alternation spreads the drift over both). This process's CPU (all its threads: the loops, the publisher, zenoh) per window."""
+    paused and resumed in 1 s windows in ABBA order (on off off on, ...): the workload drifts as the robot explores,
+    returns and parks, and ABBA cancels a linear drift that plain alternation (on off on off) turns into a bias of
+    several percent. This process's CPU (all its threads: the loops, the publisher, zenoh) per window."""
     from runtime.telemetry import attach
     from tests.test_fault_injection_live import Endpoints, live_run, random_group
     ep = Endpoints(free_udp_port(), free_udp_port(), random_group())
@@ -395,9 +394,9 @@ def test_telemetry_costs_at_most_five_percent_with_and_without_in_the_same_run(t
         elif t >= state["next"]:
             if "t0" in state:
                 windows.append((not telemetry.paused, c - state["c0"], t - state["t0"]))
-                telemetry.paused = not telemetry.paused
-            state.update(next=t + 4.0, t0=t, c0=c)
-        return len(windows) >= 8
+                telemetry.paused = len(windows) % 4 in (1, 2)       # the next window: on off off on on off off on
+            state.update(next=t + 1.0, t0=t, c0=c)
+        return len(windows) >= 64
     try:
         result = run.run(until=until)
     finally:
@@ -406,10 +405,18 @@ def test_telemetry_costs_at_most_five_percent_with_and_without_in_the_same_run(t
         stop_proc(watcher)
         stop_proc(devices)
     assert result.end_reason == "until" and run.runtime.autonomy.travelled_m > 5.0
-    on = [100 * c / w for e, c, w in windows if e]
-    off = [100 * c / w for e, c, w in windows if not e]
-    cost = (sum(on) / len(on) - sum(off) / len(off)) / (sum(off) / len(off))
-    print(f"windows on {[round(v, 1) for v in on]} off {[round(v, 1) for v in off]} (% of a core): telemetry costs "
-          f"{100 * cost:+.1f} % of the loops' CPU")
-    assert len(on) == len(off) == 4 and min(off) > 1.0
-    assert cost <= 0.05
+    assert [on for on, _, _ in windows[:8]] == [True, False, False, True] * 2
+    share = [100 * c / w for _, c, w in windows]                    # % of a core
+    blocks = [windows[i:i + 4] for i in range(0, len(windows), 4)]
+    costs = []                       # per ABBA block: (on - off) / off, drift-free to first order
+    for b in blocks:
+        on = sum(c for e, c, _ in b if e) / sum(w for e, _, w in b if e)
+        off = sum(c for e, c, _ in b if not e) / sum(w for e, _, w in b if not e)
+        costs.append((on - off) / off)
+    mean = sum(costs) / len(costs)
+    se = (sum((x - mean) ** 2 for x in costs) / (len(costs) - 1) / len(costs)) ** 0.5
+    print(f"windows (% of a core) {[round(v, 1) for v in share]}: telemetry costs {100 * mean:+.1f} % "
+          f"(standard error {100 * se:.1f} %, {len(costs)} ABBA blocks) of the loops' CPU; self-accounted "
+          f"{telemetry._inline_cpu_s:.2f} s in the tick, {telemetry._worker_cpu_s:.2f} s encoding maps")
+    assert len(costs) == 16 and min(share) > 1.0
+    assert mean <= 0.05
