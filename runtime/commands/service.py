@@ -18,7 +18,14 @@ from pathlib import Path
 
 from ..cli import CliError
 
-TEMPLATES = Path(__file__).resolve().parents[2] / "systemd"
+CHECKOUT_TEMPLATES = Path(__file__).resolve().parents[2] / "systemd"          # a checkout (editable install)
+INSTALLED_TEMPLATES = Path(sys.prefix) / "share" / "hexplore" / "systemd"      # a wheel's data files
+
+
+def templates_dir() -> Path:
+    """systemd/ of the checkout this runs from, else the copy a plain install put under <venv>/share/hexplore."""
+    # (a plain install's parents[2] is site-packages, where python-systemd's own `systemd` package may live)
+    return CHECKOUT_TEMPLATES if (CHECKOUT_TEMPLATES / "hexplore.service").is_file() else INSTALLED_TEMPLATES
 DEFAULT_EXEC = "/opt/hexplore/venv/bin/hexplore"
 DEFAULT_CONFIG = "/etc/hexplore/robot.toml"
 DEFAULT_USER = "hexplore"
@@ -57,7 +64,7 @@ def render(templates: Path, exe: str, config: str, user: str, ip: str, rmem_max:
             text = (templates / name).read_text(encoding="utf-8")
         except OSError as exc:
             raise CliError(f"unit template {templates / name} cannot be read ({exc.strerror or exc}): "
-                           f"install-service runs from a checkout of hexplore (systemd/ beside runtime/)") from None
+                           f"neither a checkout's systemd/ nor an install's share/hexplore/systemd has it") from None
         if name == "hexplore.service":
             text = _sub(text, f"ExecStart={DEFAULT_EXEC} run --config {DEFAULT_CONFIG}\n",
                         f"ExecStart={_unit_path(exe)} run --config {_unit_path(config)}\n")
@@ -136,7 +143,7 @@ def _install(args) -> int:
     settings, _ = load_settings(config, foreign=FOREIGN_TABLES)     # a config that does not load: one line, exit 1
     ip = _find_ip()
     in_home = [p for p in (exe_s, config_s) if p.startswith(HOME_DIRS)]
-    files = render(TEMPLATES, exe_s, config_s, user, ip, max(settings.lidar.rcvbuf_bytes, 212_992),
+    files = render(templates_dir(), exe_s, config_s, user, ip, max(settings.lidar.rcvbuf_bytes, 212_992),
                    "read-only" if in_home else "yes")
     prefix = args.prefix
     _writable_root(prefix, args.dry_run)
