@@ -6,8 +6,10 @@ STOPPING. One ``LiveRun`` observer (``observer(now, run)``, called after every t
   the lidar ingest thread and the CAN thread alive and without error; the CAN thread's command slots advancing
   within the interval (a thread blocked in a send is alive but not serving); the main tick's previous call within
   the interval (the tick calls this observer, so a hung tick sends nothing; after the hang its first call sees the
-  gap); no input (lidar, odometry, base feedback, map) stale for longer than the interval. Withheld pings make
-  systemd kill and restart the service (``Restart=on-failure``) one interval later.
+  gap). Withheld pings make systemd kill and restart the service (``Restart=on-failure``) one interval later.
+  A stale input (lidar, odometry, base feedback, map) does not withhold them: the loops are fine, the safety gate
+  already holds zero until the input is back, and a restart would lose the map without bringing back a lidar that
+  was unplugged (the bus driver reopens CAN itself). STATUS names it (``waiting: lidar stale 3.2 s``).
 * ``STATUS=`` at most once a second: the supervisor's state, input ages, and why the watchdog is withheld if it is.
 * ``STOPPING=1`` from ``stopping()`` when the run ends (robot_run calls it).
 
@@ -96,12 +98,17 @@ class ServiceWatchdog:
             out.append(f"can slots stalled {now - self._can_progress_s:.1f} s")
         if prev_call_s is not None and now - prev_call_s > limit:
             out.append(f"main tick late {now - prev_call_s:.1f} s")
+        return out
+
+    def waiting_for(self, now: float, run) -> list[str]:
+        """The inputs stale beyond their own timeout now (reported in STATUS; the gate holds zero meanwhile)."""
         since = self.ready_s if self.ready_s is not None else now
-        for name, row in run.runtime.health.table(now).items():        # checked at most 3 times a second
+        out = []
+        for name, row in run.runtime.health.table(now).items():
             age = row["age_s"]
             seen = since if age is None else max(now - age, since)      # never seen: missing since READY
             stale_for = now - seen - row["timeout_s"]
-            if stale_for > limit:
+            if stale_for > 0:
                 out.append(f"{SHORT.get(name, name)} stale {stale_for:.1f} s")
         return out
 
@@ -129,6 +136,9 @@ class ServiceWatchdog:
             age = health.age_s(name, now)
             ages.append(f"{SHORT.get(name, name)} " + ("-" if math.isinf(age) else f"{age:.2f}s"))
         text = f"{run.runtime.supervisor.state.value}; ages {' '.join(ages)}"
+        waiting = self.waiting_for(now, run)
+        if waiting:
+            text += "; waiting: " + ", ".join(waiting)
         if self.ping_period_s is None:
             return text
         return text + ("; watchdog withheld: " + ", ".join(problems) if problems else "; watchdog ok")

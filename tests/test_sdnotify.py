@@ -224,8 +224,9 @@ def test_a_late_main_tick_withholds_the_next_ping_then_they_resume(loops, notify
 
 
 @pytest.mark.parametrize("missing", ["map", "revolutions"])
-def test_an_input_stale_for_longer_than_the_interval_withholds_the_pings(loops, notify_socket, missing):
-    """Stale for longer than WatchdogSec beyond its own timeout: a map that stops, a lidar never seen since READY."""
+def test_a_stale_input_keeps_the_pings_and_is_named_in_the_status(loops, notify_socket, missing):
+    """A map that stops, a lidar never seen since READY: the loops are healthy (the gate holds zero), so the
+    service is not restarted, and STATUS says what it waits for."""
     wd = ServiceWatchdog(Notifier(notify_socket.name), INTERVAL_S)
     names = ("revolutions", "odometry", "base_feedback", "map")
     if missing == "map":
@@ -234,11 +235,11 @@ def test_an_input_stale_for_longer_than_the_interval_withholds_the_pings(loops, 
     play(loops, wd, 2.2, fresh=[n for n in names if n != missing])
     settle(notify_socket)
     timeout = loops.runtime.health.table(loops.clock.now())[missing]["timeout_s"]
-    last = max(notify_socket.times("WATCHDOG=1"))
-    assert last - t_stop <= timeout + INTERVAL_S + 0.02, (last - t_stop, timeout)
-    assert time.time() - last >= 2.2 - timeout - INTERVAL_S - 0.1
+    late = pings_between(notify_socket, t_stop + timeout + INTERVAL_S + 0.1, time.time())
+    assert len(late) >= 3 and wd.withheld == 0                         # still pinged long after it went stale
     label = {"map": "map", "revolutions": "lidar"}[missing]
-    assert any(f"watchdog withheld: {label} stale" in text for _, text in notify_socket.statuses())
+    assert any(f"waiting: {label} stale" in text and text.endswith("watchdog ok")
+               for _, text in notify_socket.statuses()), notify_socket.statuses()
 
 
 def test_a_stopped_lidar_thread_withholds_the_pings_at_once(loops, notify_socket):
