@@ -53,6 +53,24 @@ def test_bench_explore_writes_recomputable_files(cli, tmp_path):
     assert cv2.imread(str(out / "coverage_vs_distance.png")) is not None
     table = {line.split()[0]: line for line in proc.stdout.splitlines() if line.startswith(("frontier", "nearest"))}
     assert set(table) == {"frontier", "nearest"}                         # the per-explorer summary is printed
+    assert "[1/2, ETA " in proc.stdout and "[2/2] small/" in proc.stdout     # progress, with an ETA until the last
+
+    # an interrupted sweep: one run's summary (written last) is missing; --resume runs only that one again
+    kept = (out / "small" / "frontier" / "summary.json").stat().st_mtime_ns
+    (out / "small" / "nearest" / "summary.json").unlink()
+    args = ["bench", "explore", "--maps", str(maps), "--explorer", "frontier", "--explorer", "nearest", "--out",
+            str(out), "--json", str(out / "all.json"), "--sensor", "scan2d", "--max-sim-s", "15", "--resume"]
+    again = cli(*args, "--seed", "7", timeout=600)
+    assert again.returncode == 0, again.stderr[-800:]
+    assert "resuming: 1 of 2 runs already in" in again.stdout
+    assert "small/frontier:" not in again.stdout and "[2/2] small/nearest:" in again.stdout
+    assert (out / "small" / "frontier" / "summary.json").stat().st_mtime_ns == kept
+    resumed = json.loads((out / "all.json").read_text())["rows"]
+    assert [(r["map"], r["explorer"]) for r in resumed] == [("small", "frontier"), ("small", "nearest")]
+    assert resumed[0] == by["frontier"] and resumed[1]["coverage"] == pytest.approx(by["nearest"]["coverage"])
+    # other options are refused, in one line, rather than mixed into the same folder
+    other = cli(*args, "--seed", "8", timeout=600)
+    assert "other options (seed 7 -> 8" in assert_clean_error(other)
 
 
 def test_aggregate_counts_only_maps_that_allow_the_target():

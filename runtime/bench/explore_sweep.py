@@ -4,11 +4,20 @@ Runs are independent processes' worth of work: ``--jobs N`` runs N at a time in 
 interpreter each, so numba's and OpenCV's threads never cross a fork). Every run continues past the target until
 the explorer's own Done or the budget. A run that fails (an exception, not a low coverage) is reported on its own
 line and makes the command exit 1 after all others finished.
+
+Each finished run prints a line with the sweep's progress and an ETA (from the wall time of the runs done so far).
+``--resume`` reuses every run whose ``summary.json`` is already in ``OUT`` (it is written last, so a run killed
+mid-write is run again), after checking that ``OUT/sweep.json`` — the options the sweep was started with, with the
+config's and the model's hashes — matches this command's: an interrupted sweep continues where it stopped, and a
+changed seed, sensor, budget, config or model is refused rather than mixed in.
 """
 from __future__ import annotations
 
+import hashlib
+import json
 import multiprocessing as mp
 import sys
+import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -46,22 +55,29 @@ def run_bench(maps: list[Path], explorers: list[str], args, config_path: Path | 
             "target": args.target, "slip": args.slip, "mode": args.mode, "sensor": args.sensor,
             "speed": args.speed, "out": str(args.out),
             "model": str(args.model) if getattr(args, "model", None) else None}
+    out = Path(args.out)
     jobs = [(str(m), e) for m in maps for e in explorers]
-    results: list[dict] = []
+    done = _resumable(out, opts, jobs) if getattr(args, "resume", False) else {}
+    _write_sweep_record(out, opts)
+    results: list[dict] = list(done.values())
+    todo = [(m, e) for m, e in jobs if (Path(m).stem, e) not in done]
+    if done:
+        print(f"resuming: {len(done)} of {len(jobs)} runs already in {out}, {len(todo)} to run", flush=True)
+    progress = _Progress(len(jobs), len(done), args.jobs)
     if args.jobs == 1:
-        for m, e in jobs:
-            results.append(_report(_one(m, e, opts), len(results) + 1, len(jobs)))
-    else:
+        for m, e in todo:
+            results.append(_report(_one(m, e, opts), progress))
+    elif todo:
         with ProcessPoolExecutor(max_workers=args.jobs, mp_context=mp.get_context("spawn")) as pool:
-            futures = [pool.submit(_one, m, e, opts) for m, e in jobs]
+            futures = [pool.submit(_one, m, e, opts) for m, e in todo]
             for fut in as_completed(futures):
-                results.append(_report(fut.result(), len(results) + 1, len(jobs)))
+                results.append(_report(fut.result(), progress))
     order = {(Path(m).stem, e): k for k, (m, e) in enumerate(jobs)}
     results.sort(key=lambda r: order.get(_key(r), 0))
     curves = {f"{r['summary']['map']}/{r['summary']['explorer']}": [tuple(p) for p in r["curve"]]
               for r in results if "summary" in r}
-    Path(args.out).mkdir(parents=True, exist_ok=True)
-    draw_coverage_curves(curves, Path(args.out) / "coverage_vs_distance.png", target=args.target)
+    out.mkdir(parents=True, exist_ok=True)
+    draw_coverage_curves(curves, out / "coverage_vs_distance.png", target=args.target)
     print_aggregate([r["summary"] for r in results if "summary" in r], args.target)
     failed = [r for r in results if "error" in r]
     if failed:
@@ -70,18 +86,82 @@ def run_bench(maps: list[Path], explorers: list[str], args, config_path: Path | 
     return [r["summary"] for r in results]
 
 
+RESULT_OPTIONS = ("seed", "localization", "max_distance", "max_sim_s", "target", "slip", "mode", "sensor", "speed")
+
+
+def _fingerprint(opts: dict) -> dict:
+    """What a run's result depends on: the options, and the config's and the model's contents."""
+    def digest(path: str | None) -> str | None:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest() if path else None
+    return {**{k: opts[k] for k in RESULT_OPTIONS}, "config_sha256": digest(opts["config"]),
+            "model_sha256": digest(opts["model"])}
+
+
+def _write_sweep_record(out: Path, opts: dict) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "sweep.json").write_text(json.dumps(_fingerprint(opts), indent=1) + "\n")
+
+
+def _resumable(out: Path, opts: dict, jobs: list[tuple[str, str]]) -> dict[tuple[str, str], dict]:
+    """The finished runs of an earlier sweep into ``out`` (refused, in one line, if it ran with other options)."""
+    record = out / "sweep.json"
+    if not record.is_file():
+        return {}
+    try:
+        before = json.loads(record.read_text())
+    except (OSError, ValueError) as exc:
+        raise CliError(f"--resume: {record} cannot be read ({exc}); remove it or use another --out") from None
+    now = _fingerprint(opts)
+    changed = [f"{k} {before.get(k)!r} -> {now[k]!r}" for k in now if before.get(k) != now[k]]
+    if changed:
+        raise CliError(f"--resume: {out} holds a sweep with other options ({'; '.join(changed)[:300]}); "
+                       f"use another --out")
+    found = {}
+    for m, e in jobs:
+        run_dir = out / Path(m).stem / e
+        try:
+            summary = json.loads((run_dir / "summary.json").read_text())
+            curve = json.loads((run_dir / "coverage_curve.json").read_text())
+        except (OSError, ValueError):
+            continue            # not finished (or its files damaged): run it again
+        found[(Path(m).stem, e)] = {"summary": summary, "curve": curve}
+    return found
+
+
+class _Progress:
+    """[k/n] and an ETA from the wall time of the runs this command ran (resumed ones cost nothing)."""
+
+    def __init__(self, total: int, already: int, jobs: int) -> None:
+        self.total, self.k, self.ran, self.jobs = total, already, 0, jobs
+        self.t0 = time.monotonic()
+
+    def step(self) -> str:
+        self.k += 1
+        self.ran += 1
+        left = self.total - self.k
+        if left == 0:
+            return f"[{self.k}/{self.total}]"
+        eta_s = (time.monotonic() - self.t0) / self.ran * left
+        return f"[{self.k}/{self.total}, ETA {_duration(eta_s)}]"
+
+
+def _duration(s: float) -> str:
+    return f"{s:.0f} s" if s < 90 else f"{s / 60:.0f} min" if s < 5400 else f"{s / 3600:.1f} h"
+
+
 def _key(row: dict) -> tuple[str, str]:
     s = row.get("summary", row)
     return s["map"], s["explorer"]
 
 
-def _report(row: dict, k: int, n: int) -> dict:
+def _report(row: dict, progress: _Progress) -> dict:
+    where = progress.step()
     if "error" in row:
-        print(f"[{k}/{n}] {row['map']}/{row['explorer']}: FAILED {row['error']}", file=sys.stderr)
+        print(f"{where} {row['map']}/{row['explorer']}: FAILED {row['error']}", file=sys.stderr)
         return row
     s = row["summary"]
     d95 = "never" if s["distance_to_target_m"] is None else f"{s['distance_to_target_m']:.1f} m"
-    print(f"[{k}/{n}] {s['map']}/{s['explorer']}: coverage {s['coverage']:.3f} (observable "
+    print(f"{where} {s['map']}/{s['explorer']}: coverage {s['coverage']:.3f} (observable "
           f"{s['observable_fraction']:.3f}), to target {d95}, path {s['path_length_m']:.1f} m, "
           f"{s['termination']}, {s['collisions']} collisions, decision p50 {s['decision_ms_p50']} ms, "
           f"{s['sim_s'] / max(s['wall_s'], 1e-9):.1f}x", flush=True)

@@ -51,6 +51,8 @@ def register(commands) -> None:
     b.add_argument("--out", required=True, type=Path, metavar="DIR")
     b.add_argument("--json", type=Path, metavar="FILE", help="all summaries as {rows, args}")
     b.add_argument("--jobs", type=positive_int, default=1, help="runs in parallel (processes; default 1)")
+    b.add_argument("--resume", action="store_true",
+                   help="reuse the runs already finished in --out (same options, config and model, else refused)")
     commands.lazy("bench", "latency", "latency of map update, rescue, explore_lite, A* and DWA on the committed "
                   "bench scene, every library on one thread", "runtime.bench.latency", "register_bench_latency",
                   group_help="benchmarks (print numbers)")

@@ -109,10 +109,14 @@ def write_run(out_dir: Path, truth: MapFile, tri: np.ndarray, geometry: GridGeom
     cv2.imwrite(str(out_dir / "trajectory.png"), draw_trajectory(truth, map_png, np.asarray(trajectory)[:, 1:3]))
     summary = {**{k: summary[k] for k in SUMMARY_KEYS if k in summary},
                **{k: v for k, v in summary.items() if k not in SUMMARY_KEYS}}
-    (out_dir / "summary.json").write_text(json_dumps(summary, indent=1, sort_keys=False) + "\n")
     if curve is not None:       # (path length m, coverage) samples: the run's coverage-vs-distance curve
         rounded = [(round(d, 3), round(c, 5)) for d, c in curve]
         (out_dir / "coverage_curve.json").write_text(json_dumps(rounded) + "\n")
+    # summary.json last, whole (written aside, then renamed): its presence says the run's files are complete
+    # (`bench explore --resume` reuses such a run)
+    partial = out_dir / "summary.json.partial"
+    partial.write_text(json_dumps(summary, indent=1, sort_keys=False) + "\n")
+    partial.replace(out_dir / "summary.json")
     return summary
 
 
