@@ -1,4 +1,5 @@
-"""The package as shipped: the wheel contains the models, installs offline, and one decision runs from it.
+"""The package as shipped: the wheel contains the models, the systemd units and the configs, installs offline, one
+decision runs from it, and `hexplore install-service` renders the units from the installed copy (no checkout).
 
 The wheel is built from a copy of the working tree (build artefacts never land in the shared checkout) with
 ``--no-build-isolation`` (offline). The fresh venv has no pip and no packages of its own: pip installs the wheel
@@ -26,7 +27,7 @@ def wheel(tmp_path_factory) -> Path:
     src = tmp_path_factory.mktemp("src")
     for name in ("pyproject.toml", "README.md", "LICENSE"):
         shutil.copy2(REPO / name, src / name)
-    for name in ("runtime", "drivers", "export"):
+    for name in ("runtime", "drivers", "export", "systemd", "configs"):
         shutil.copytree(REPO / name, src / name, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
     dist = src / "dist"
     out = subprocess.run([sys.executable, "-m", "pip", "wheel", ".", "--no-deps", "--no-build-isolation", "-q",
@@ -60,7 +61,8 @@ print(json.dumps({"runtime": runtime.__file__, "model": str(UNTRAINED_MODEL), "h
 """
 
 
-def test_installed_wheel_runs_one_decision(wheel, tmp_path):
+def install(wheel: Path, tmp_path: Path) -> Path:
+    """A fresh venv with the wheel installed and our .venv's packages importable after its own; returns the venv."""
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=60)
     py = venv / "bin" / "python"
@@ -70,6 +72,12 @@ def test_installed_wheel_runs_one_decision(wheel, tmp_path):
     purelib = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
                              capture_output=True, text=True, check=True).stdout.strip()
     Path(purelib, "zz_hexplore_deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    return venv
+
+
+def test_installed_wheel_runs_one_decision(wheel, tmp_path):
+    venv = install(wheel, tmp_path)
+    py = venv / "bin" / "python"
     run = subprocess.run([str(py), "-c", DECIDE], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert run.returncode == 0, run.stderr[-1500:]
     import json
@@ -80,3 +88,27 @@ def test_installed_wheel_runs_one_decision(wheel, tmp_path):
     cli = subprocess.run([str(venv / "bin" / "hexplore"), "--help"], capture_output=True, text=True, timeout=120,
                          cwd=tmp_path)
     assert cli.returncode == 0 and "train" in cli.stdout and "export" in cli.stdout, cli.stderr[-800:]
+
+
+UNITS = ("hexplore.service", "hexplore-can.service", "hexplore.sysusers.conf", "hexplore.sysctl.conf")
+
+
+def test_the_wheel_carries_the_units_and_the_configs(wheel):
+    names = zipfile.ZipFile(wheel).namelist()
+    data = {n.split(".data/data/", 1)[1] for n in names if ".data/data/" in n}
+    assert {f"share/hexplore/systemd/{u}" for u in UNITS} <= data
+    assert "share/hexplore/configs/robot.toml" in data
+    assert not any(n.startswith(("tests/", "systemd/", "configs/")) for n in names)
+
+
+def test_install_service_renders_the_units_from_the_installed_copy(wheel, tmp_path):
+    venv = install(wheel, tmp_path)
+    assert (venv / "share" / "hexplore" / "systemd" / "hexplore.service").is_file()
+    config = venv / "share" / "hexplore" / "configs" / "robot.toml"
+    exe = venv / "bin" / "hexplore"
+    done = subprocess.run([str(exe), "install-service", "--dry-run", "--prefix", str(tmp_path / "root"),
+                           "--venv", str(venv), "--config", str(config)],
+                          capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert f"ExecStart={exe} run --config {config}" in done.stdout
+    assert "hexplore-can.service" in done.stdout
