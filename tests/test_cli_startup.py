@@ -225,3 +225,19 @@ def test_a_lazy_command_that_cannot_load_is_one_line(monkeypatch, capsys):
     err = capsys.readouterr().err
     assert exc.value.code == 2 and len(err.strip().splitlines()) == 1
     assert "cannot load 'hexplore bench latency'" in err and "Traceback" not in err
+
+
+def test_keeping_up_is_judged_by_the_main_ticks_too_when_control_is_cheap():
+    """With no goal yet, control cycles cost nothing and can run at any speed; ticks that overrun their period most
+    of the time still say the run fell behind."""
+    from types import SimpleNamespace
+
+    from drivers.sim.harness.commands import kept_up
+    from runtime.settings import Settings
+
+    def result(control_hz, frames, overruns):
+        return SimpleNamespace(settings=Settings(), realtime={
+            "control_hz": control_hz, "runtime_rate_keeper": {"frames": frames, "overruns": overruns}})
+    assert kept_up(result(20.0, 1000, 10), 4.0) is None
+    assert "control ran at 2 Hz" in kept_up(result(2.0, 1000, 0), 50.0)
+    assert "900 of 1000 main ticks took longer" in kept_up(result(20.0, 1000, 900), 200.0)

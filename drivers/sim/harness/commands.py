@@ -177,10 +177,17 @@ def kept_up(result, speed: float) -> str | None:
     figures = getattr(result, "realtime", None) or {}
     control_hz = figures.get("control_hz")
     nominal = 1.0 / result.settings.controller.control_period_s
-    if control_hz is None or control_hz >= KEEP_UP_FRACTION * nominal:
-        return None
-    return (f"realtime run could not keep up at --speed {speed:g}: control ran at {control_hz:g} Hz of "
-            f"{nominal:g} Hz (sim time); use a lower --speed")
+    if control_hz is not None and control_hz < KEEP_UP_FRACTION * nominal:
+        return (f"realtime run could not keep up at --speed {speed:g}: control ran at {control_hz:g} Hz of "
+                f"{nominal:g} Hz (sim time); use a lower --speed")
+    # control cycles are cheap while the robot has no goal yet (it may never get one at such a speed): the main
+    # tick's own frames taking longer than their period, most of the time, says the same
+    keeper = figures.get("runtime_rate_keeper") or {}
+    frames, overruns = keeper.get("frames") or 0, keeper.get("overruns") or 0
+    if frames and overruns > KEEP_UP_FRACTION * frames:
+        return (f"realtime run could not keep up at --speed {speed:g}: {overruns} of {frames} main ticks took "
+                f"longer than their period; use a lower --speed")
+    return None
 
 
 def _demo(args) -> int:
