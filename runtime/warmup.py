@@ -54,7 +54,6 @@ def warm_up(explorer: str, settings) -> float:
     return time.perf_counter() - t0
 
 
-
 def warm_up_in_child(explorer: str, settings, timeout_s: float = 1800.0) -> str | None:
     """``warm_up(explorer, settings)`` in a child process (see the module's docstring); None when it succeeded, else
     a one-line reason. A failed child is not fatal: the caller's own warm-up then compiles what is missing."""
@@ -67,7 +66,6 @@ def warm_up_in_child(explorer: str, settings, timeout_s: float = 1800.0) -> str 
         lines = done.stderr.decode(errors="replace").strip().splitlines()
         return f"warm-up child exited {done.returncode}: {lines[-1] if lines else 'no message'}"
     return None
-
 
 
 MADV_DONTNEED = 4

@@ -131,9 +131,13 @@ def test_a_writable_checkout_leaves_numba_alone():
 
 
 # ---------------------------------------------------------------------------- 12. keeping up, and SIGTERM
-def _result(control_hz):
-    settings = SimpleNamespace(controller=SimpleNamespace(control_period_s=0.05))
-    return SimpleNamespace(realtime={"control_hz": control_hz}, settings=settings)
+def _result(control_hz, commands=None, sim_s=12.0):
+    settings = SimpleNamespace(controller=SimpleNamespace(control_period_s=0.05),
+                               base=SimpleNamespace(command_rate_hz=50.0))
+    realtime = {"control_hz": control_hz, "sim_s": sim_s}
+    if commands is not None:
+        realtime["command_interval_sim_ms"] = {"n": commands}
+    return SimpleNamespace(realtime=realtime, settings=settings)
 
 
 def test_a_realtime_run_that_fell_behind_says_so():
@@ -142,6 +146,11 @@ def test_a_realtime_run_that_fell_behind_says_so():
     assert kept_up(_result(None), 4.0) is None
     line = kept_up(_result(2.5), 50.0)
     assert "could not keep up at --speed 50" in line and "2.5 Hz of 20 Hz" in line
+    # with no goal yet control cycles cost nothing and can pass at any speed (measured at --speed 200: 11-12 Hz of
+    # 20); the 0x111 stream still says the run fell behind (21 commands per sim second of 50)
+    assert kept_up(_result(19.7, commands=600), 4.0) is None
+    line = kept_up(_result(11.9, commands=254, sim_s=12.1), 200.0)
+    assert "21 commands per sim second to the base of 50" in line
 
 
 def _children(pid: int) -> set[int]:
@@ -226,18 +235,3 @@ def test_a_lazy_command_that_cannot_load_is_one_line(monkeypatch, capsys):
     assert exc.value.code == 2 and len(err.strip().splitlines()) == 1
     assert "cannot load 'hexplore bench latency'" in err and "Traceback" not in err
 
-
-def test_keeping_up_is_judged_by_the_main_ticks_too_when_control_is_cheap():
-    """With no goal yet, control cycles cost nothing and can run at any speed; ticks that overrun their period most
-    of the time still say the run fell behind."""
-    from types import SimpleNamespace
-
-    from drivers.sim.harness.commands import kept_up
-    from runtime.settings import Settings
-
-    def result(control_hz, frames, overruns):
-        return SimpleNamespace(settings=Settings(), realtime={
-            "control_hz": control_hz, "runtime_rate_keeper": {"frames": frames, "overruns": overruns}})
-    assert kept_up(result(20.0, 1000, 10), 4.0) is None
-    assert "control ran at 2 Hz" in kept_up(result(2.0, 1000, 0), 50.0)
-    assert "900 of 1000 main ticks took longer" in kept_up(result(20.0, 1000, 900), 200.0)

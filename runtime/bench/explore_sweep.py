@@ -63,7 +63,7 @@ def run_bench(maps: list[Path], explorers: list[str], args, config_path: Path | 
     todo = [(m, e) for m, e in jobs if (Path(m).stem, e) not in done]
     if done:
         print(f"resuming: {len(done)} of {len(jobs)} runs already in {out}, {len(todo)} to run", flush=True)
-    progress = _Progress(len(jobs), len(done), args.jobs)
+    progress = _Progress(len(jobs), len(done))
     if args.jobs == 1:
         for m, e in todo:
             results.append(_report(_one(m, e, opts), progress))
@@ -131,8 +131,8 @@ def _resumable(out: Path, opts: dict, jobs: list[tuple[str, str]]) -> dict[tuple
 class _Progress:
     """[k/n] and an ETA from the wall time of the runs this command ran (resumed ones cost nothing)."""
 
-    def __init__(self, total: int, already: int, jobs: int) -> None:
-        self.total, self.k, self.ran, self.jobs = total, already, 0, jobs
+    def __init__(self, total: int, already: int) -> None:
+        self.total, self.k, self.ran = total, already, 0
         self.t0 = time.monotonic()
 
     def step(self) -> str:

@@ -180,13 +180,15 @@ def kept_up(result, speed: float) -> str | None:
     if control_hz is not None and control_hz < KEEP_UP_FRACTION * nominal:
         return (f"realtime run could not keep up at --speed {speed:g}: control ran at {control_hz:g} Hz of "
                 f"{nominal:g} Hz (sim time); use a lower --speed")
-    # control cycles are cheap while the robot has no goal yet (it may never get one at such a speed): the main
-    # tick's own frames taking longer than their period, most of the time, says the same
-    keeper = figures.get("runtime_rate_keeper") or {}
-    frames, overruns = keeper.get("frames") or 0, keeper.get("overruns") or 0
-    if frames and overruns > KEEP_UP_FRACTION * frames:
-        return (f"realtime run could not keep up at --speed {speed:g}: {overruns} of {frames} main ticks took "
-                f"longer than their period; use a lower --speed")
+    # control cycles are cheap while the robot has no goal yet (it may never get one at such a speed), so they can
+    # pass; the 0x111 stream says it directly: the base wants one every 20 ms (sim time) and stops after 500 ms
+    commands, sim_s = (figures.get("command_interval_sim_ms") or {}).get("n"), figures.get("sim_s")
+    if commands is None or not sim_s:
+        return None
+    rate_hz = result.settings.base.command_rate_hz
+    if commands / sim_s < KEEP_UP_FRACTION * rate_hz:
+        return (f"realtime run could not keep up at --speed {speed:g}: {commands / sim_s:.3g} commands per sim "
+                f"second to the base of {rate_hz:g}; use a lower --speed")
     return None
 
 
