@@ -186,3 +186,38 @@ def test_cross_process_over_udp_multicast():
     assert pose.x_m == pytest.approx(truth["x_m"], abs=0.02) and pose.y_m == pytest.approx(truth["y_m"], abs=0.02)
     assert pose.yaw_rad == pytest.approx(truth["yaw_rad"], abs=0.02)
     assert drv.stage.stats.rx_host_frames > 0, "udp_multicast loops our own frames back; they are skipped"
+
+
+def _thread_nice(drv: ScoutBaseDriver) -> int:
+    tid = drv._thread.native_id
+    with open(f"/proc/self/task/{tid}/stat") as fh:
+        return int(fh.read().rsplit(")", 1)[1].split()[16])       # field 19: nice
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread nice is Linux's")
+def test_the_io_thread_runs_at_a_lower_nice_or_says_why_not(sim_on_virtual, monkeypatch):
+    import os
+    channel = f"drv-{next(_channels)}"
+    sim_on_virtual(channel)
+    process_nice = os.getpriority(os.PRIO_PROCESS, 0)
+    drv = ScoutBaseDriver(BaseConfig(bus=BusConfig(interface="virtual", channel=channel))).start()
+    try:
+        assert wait_for(lambda: drv.stage.mode_confirmed, 3.0)
+        refused = [e for e in drv.drain() if isinstance(e, Event) and e.kind == "thread_priority_refused"]
+        if refused:                                   # an unprivileged test run: the event, and the process's nice
+            assert _thread_nice(drv) == process_nice and "nice -10 for the CAN thread" in refused[0].detail
+        else:
+            assert _thread_nice(drv) == max(-20, process_nice - 10)
+    finally:
+        drv.close()
+
+    def refuse(*_):
+        raise PermissionError(1, "Operation not permitted")
+    monkeypatch.setattr(os, "setpriority", refuse)     # the system's refusal: one event, the thread still runs
+    drv = ScoutBaseDriver(BaseConfig(bus=BusConfig(interface="virtual", channel=channel))).start()
+    try:
+        assert wait_for(lambda: drv.stage.mode_confirmed, 3.0)
+    finally:
+        drv.close()
+    events = [e for e in drv.drain() if isinstance(e, Event) and e.kind == "thread_priority_refused"]
+    assert drv.error is None and len(events) == 1 and "Operation not permitted" in events[0].detail

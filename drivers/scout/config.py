@@ -47,11 +47,18 @@ class BaseConfig:
     reopen_backoff_min_s: float = 0.1  # after a bus error: first reopen delay, doubling per failure...
     reopen_backoff_max_s: float = 2.0  # ...up to this
     odometer_max_speed_mps: float = 5.0  # a counter step faster than this is a reset (power cycle), not motion
+    # The I/O thread's nice relative to the process (Linux; lowering it needs CAP_SYS_NICE or systemd's LimitNICE=,
+    # else an event and the process's own): on a shared machine its 20 ms slots then wake ahead of the map and
+    # decision work. Measured with a busy process beside the run on 2 cores: 0x111 p99 21.8-21.9 ms at -10,
+    # 23.1-28.1 ms at 0. 0 leaves it alone.
+    io_thread_nice_offset: int = -10
 
     def __post_init__(self) -> None:
         for name in ("command_rate_hz", "mode_retry_s", "mode_entry_timeout_s", "stale_periods", "command_timeout_s",
                      "track_width_m", "reopen_backoff_min_s", "reopen_backoff_max_s", "odometer_max_speed_mps"):
             positive(name, getattr(self, name))
+        if not -40 <= self.io_thread_nice_offset <= 0:
+            raise ValueError(f"io_thread_nice_offset must be in [-40, 0] (got {self.io_thread_nice_offset})")
         if self.reopen_backoff_max_s < self.reopen_backoff_min_s:
             raise ValueError("reopen_backoff_max_s < reopen_backoff_min_s")
 

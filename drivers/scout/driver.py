@@ -19,6 +19,7 @@ run never sleeps), and the stage re-enters CAN mode. Every 0x111 that reaches th
 from __future__ import annotations
 
 import collections
+import os
 import threading
 import time
 from typing import Callable
@@ -184,6 +185,7 @@ class ScoutBaseDriver:
     def _run(self) -> None:
         period = self.config.command_period_s
         next_tick = self.clock.now()
+        self._raise_thread_priority()
         try:
             while not self._stopping.is_set():
                 now = self.clock.now()
@@ -208,6 +210,18 @@ class ScoutBaseDriver:
                              Severity.ERROR))
         finally:
             self._shutdown_bus(send_zero=True)
+
+    def _raise_thread_priority(self) -> None:
+        """This thread's nice lowered by ``io_thread_nice_offset`` (an event when the system refuses)."""
+        offset = self.config.io_thread_nice_offset
+        if offset == 0 or not hasattr(os, "setpriority"):
+            return
+        try:
+            tid = threading.get_native_id()
+            os.setpriority(os.PRIO_PROCESS, tid, max(-20, os.getpriority(os.PRIO_PROCESS, tid) + offset))
+        except OSError as exc:
+            self._sink(Event(self.clock.now(), SOURCE, "thread_priority_refused",
+                             f"nice {offset:+d} for the CAN thread: {exc.strerror or exc}", Severity.INFO))
 
     def _receive_blocking(self, timeout_s: float) -> None:
         try:
