@@ -77,6 +77,7 @@ class Telemetry:
         self._maps: queue.Queue = queue.Queue(maxsize=1)
         self._worker_cpu_s = 0.0
         self._inline_cpu_s = 0.0
+        self._zenoh_cpu = ZenohThreadsCpu()
         self._worker = threading.Thread(target=self._map_worker, name="telemetry-map", daemon=True)
         self._worker.start()
         self._start = None
@@ -222,7 +223,7 @@ class Telemetry:
     # --- CPU accounting (reported, never used to decide anything) -----------------------------------------
     def _cpu_now(self) -> tuple[float, tuple[float, float, float]]:
         """(process CPU s, this publisher's CPU s: (tick hook, map worker, zenoh's threads))."""
-        return time.process_time(), (self._inline_cpu_s, self._worker_cpu_s, zenoh_threads_cpu_s())
+        return time.process_time(), (self._inline_cpu_s, self._worker_cpu_s, self._zenoh_cpu())
 
     # --- other threads ------------------------------------------------------------------------------------
     def _map_worker(self) -> None:
@@ -336,28 +337,31 @@ def _pct(cpu_s: float, window_s: float) -> float:
     return round(100 * cpu_s / window_s, 3) if window_s > 0 else 0.0
 
 
-_ZENOH_TIDS: dict = {"tids": [], "listed_s": -1e9}
+class ZenohThreadsCpu:
+    """CPU seconds the zenoh runtime's threads used, counted from when each was first seen (Linux /proc schedstat,
+    in ns; 0 elsewhere). The threads are listed at every call (1 Hz, ~20 small reads): a thread counts from the call
+    that first sees it, so a late one never puts its whole life into one window, and one that exits subtracts
+    nothing."""
 
+    def __init__(self) -> None:
+        self._last_ns: dict[str, int] = {}
+        self.total_s = 0.0
 
-def zenoh_threads_cpu_s(relist_s: float = 10.0) -> float:
-    """CPU seconds of this process's zenoh runtime threads (Linux /proc schedstat, in ns; 0 elsewhere). The thread
-    list is read again every ``relist_s`` (CPU seconds of the process), not at every call."""
-    if time.process_time() - _ZENOH_TIDS["listed_s"] > relist_s:
-        _ZENOH_TIDS["listed_s"] = time.process_time()
-        tids = []
+    def __call__(self) -> float:
+        seen: dict[str, int] = {}
         try:
-            for tid in os.listdir("/proc/self/task"):
-                with open(f"/proc/self/task/{tid}/comm") as fh:
-                    if fh.read().startswith(ZENOH_THREADS):
-                        tids.append(tid)
+            tids = os.listdir("/proc/self/task")
         except OSError:
-            pass
-        _ZENOH_TIDS["tids"] = tids
-    total_ns = 0
-    for tid in _ZENOH_TIDS["tids"]:
-        try:
-            with open(f"/proc/self/task/{tid}/schedstat") as fh:
-                total_ns += int(fh.read().split()[0])
-        except (OSError, ValueError, IndexError):
-            continue
-    return total_ns / 1e9
+            return self.total_s
+        for tid in tids:
+            try:
+                with open(f"/proc/self/task/{tid}/comm") as fh:
+                    if not fh.read().startswith(ZENOH_THREADS):
+                        continue
+                with open(f"/proc/self/task/{tid}/schedstat") as fh:
+                    seen[tid] = int(fh.read().split()[0])
+            except (OSError, ValueError, IndexError):
+                continue                           # gone between the listing and the read
+        self.total_s += sum(ns - self._last_ns.get(tid, ns) for tid, ns in seen.items()) / 1e9
+        self._last_ns = seen
+        return self.total_s

@@ -420,3 +420,41 @@ def test_telemetry_costs_at_most_five_percent_with_and_without_in_the_same_run(t
           f"{telemetry._inline_cpu_s:.2f} s in the tick, {telemetry._worker_cpu_s:.2f} s encoding maps")
     assert len(costs) == 16 and min(share) > 1.0
     assert mean <= 0.05
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread names and schedstat are Linux's")
+def test_zenoh_thread_cpu_counts_from_first_sight_and_never_goes_back():
+    """A health window once read 6 % telemetry CPU where the hook and encoder used 0.7 %: a zenoh thread listed
+    late put its whole life into that window. Counted from first sight, it cannot; an exiting thread takes nothing
+    back."""
+    import ctypes
+    from runtime.telemetry import ZenohThreadsCpu
+    libc = ctypes.CDLL(None)
+    named, go, done, leave = threading.Event(), threading.Event(), threading.Event(), threading.Event()
+
+    def busy(seconds: float) -> None:
+        end = time.thread_time() + seconds
+        while time.thread_time() < end:
+            pass
+
+    def zenoh_like() -> None:
+        libc.prctl(15, b"rx-test", 0, 0, 0)          # PR_SET_NAME: the name zenoh's runtime threads carry
+        busy(0.3)                                    # before anyone looks: not counted
+        named.set()
+        go.wait(10)
+        busy(0.3)
+        done.set()
+        leave.wait(10)                               # alive until it has been looked at
+
+    cpu = ZenohThreadsCpu()
+    t = threading.Thread(target=zenoh_like)
+    t.start()
+    assert named.wait(10)
+    assert cpu() == 0.0                              # first sight: its 0.3 s so far stays out
+    go.set()
+    assert done.wait(10)
+    seen = cpu()
+    assert 0.25 <= seen <= 0.5
+    leave.set()
+    t.join(10)
+    assert cpu() == seen                             # it exited: nothing subtracted
