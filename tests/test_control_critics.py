@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -80,6 +81,23 @@ def test_forward_preference_speed_and_slowdown_and_reverse():
     both = context([0.3, -0.3], [0.0, 0.0], path=((0.0, 0.0), (0.0, 0.0001)))
     c = critic.evaluate(both).cost
     assert c[1] > c[0] + 0.9
+
+
+def test_forward_preference_turns_first_when_facing_away_from_the_path():
+    critic = ForwardPreferenceCritic(ForwardPreferenceConfig(rotate_to_heading_rad=0.6))
+    for yaw, wanted in ((0.8, 0.0), (0.61, 0.0), (0.59, 1.0 - 0.6 * 0.59 / 1.57), (0.1, 1.0 - 0.6 * 0.1 / 1.57),
+                        (-0.8, 0.0)):
+        ctx = context([0.0, 0.5, 1.0], [0.0, 0.0, 0.0], pose=Pose2D(0.0, 0.0, 0.0, yaw))
+        assert critic.wanted_speed(ctx) == pytest.approx(wanted)
+        np.testing.assert_array_equal(critic.evaluate(ctx).cost, critic.reference(ctx))
+    off = ForwardPreferenceCritic(ForwardPreferenceConfig(rotate_to_heading_rad=0.0))
+    assert off.wanted_speed(context([0.5], [0.0], pose=Pose2D(0.0, 0.0, 0.0, 0.8))) > 0.5
+    t = context([0.5], [0.0]).rollouts.t_s.shape[0]
+    walled = context([0.0, 0.5], [0.0, 0.0], pose=Pose2D(0.0, 0.0, 0.0, 0.8), dist=np.full((2, t), 0.4))
+    walled = replace(walled, start_dist_m=0.4)          # inside the circumscribed radius: it may not rotate here
+    assert critic.wanted_speed(walled) > 0.5
+    with pytest.raises(ValueError):
+        ForwardPreferenceConfig(rotate_to_heading_rad=-0.1)
 
 
 def test_oscillation_penalises_undoing_a_flip_until_the_robot_moves_on():

@@ -72,6 +72,25 @@ def test_toward_the_path_breaks_ties_in_open_space():
     assert behind.heading_gain_rad > 0.3 and behind.omega_radps > 0     # turns left, towards the path behind
 
 
+def test_a_motion_is_not_repeated_from_the_same_pose():
+    tri = np.full((80, 80), FREE, np.uint8)
+    tri[:, 60:] = OCCUPIED                                  # nose 1 cm from a wall, room to turn while backing
+    pose = Pose2D(0.0, 3.0 - A - 0.01, 2.0, 0.0)
+    rec = Recovery()
+    names = [rec.choose(snap(tri), pose, t).name for t in (5.0, 11.0, 17.0)]
+    assert len(set(names)) == 3                             # each try from here is a new motion
+    nearby = Pose2D(0.0, pose.x_m - 0.05, pose.y_m, 0.0)    # 5 cm off: still "the same pose"
+    assert rec.choose(snap(tri), nearby, 18.0).name not in names
+    assert rec.choose(snap(tri), pose, 5.0 + 61.0).name == names[0]      # forgotten after repeat_memory_s
+    elsewhere = Pose2D(0.0, pose.x_m - 0.3, pose.y_m + 0.2, 0.0)
+    fresh = Recovery()
+    first = fresh.choose(snap(tri), elsewhere, 0.0).name
+    assert fresh.choose(snap(tri), pose, 1.0).name == names[0]           # another pose: the best motion again
+    assert first != "" and fresh.choose(snap(tri), elsewhere, 2.0).name != first
+    forgetful = Recovery(config=RecoveryConfig(repeat_memory_s=0.0))
+    assert {forgetful.choose(snap(tri), pose, t).name for t in (5.0, 11.0)} == {names[0]}
+
+
 def test_spin_needs_the_circumscribed_circle_clear():
     tri = np.full((80, 80), FREE, np.uint8)
     x, y = 2.025, 2.025
@@ -134,3 +153,5 @@ def test_config_checks():
         RecoveryConfig(arc_radps=(0.0,))
     with pytest.raises(ValueError):
         RecoveryConfig(speed_mps=0.0)
+    with pytest.raises(ValueError):
+        RecoveryConfig(repeat_radius_m=-0.1)

@@ -280,3 +280,67 @@ def test_config_from_toml_table_and_validation():
         from_dict(PlannerConfig, {"heuristic_weight": 0.5})
     with pytest.raises(ConfigError, match="max_expanshuns: unknown key"):
         from_dict(PlannerConfig, {"max_expanshuns": 3})
+
+
+def _door_scene() -> MapSnapshot:
+    """A wall at x in [2.0, 2.15) with an 11-cell door (y in [1.75, 2.3): one passable row, y = 2.025, its axis)."""
+    tri = np.full((80, 80), FREE, np.uint8)
+    tri[:, 40:43] = OCCUPIED
+    tri[35:46, 40:43] = FREE
+    return make_snapshot(tri)
+
+
+def _straight_before(path_xy: np.ndarray, face_x: float, axis_y: float, tol: float = 0.02) -> float:
+    """How far before the face the path runs on the door's axis without a break (1 cm samples)."""
+    pts = np.vstack([a + np.linspace(0, 1, max(2, int(np.hypot(*(b - a)) / 0.01)))[:, None] * (b - a)
+                     for a, b in zip(path_xy, path_xy[1:])])
+    before = pts[pts[:, 0] < face_x]
+    off = np.abs(before[:, 1] - axis_y) > tol
+    last_off = np.flatnonzero(off)
+    start_x = before[last_off[-1] + 1, 0] if last_off.size else before[0, 0]
+    return face_x - start_x
+
+
+def test_lead_in_meets_a_tight_doors_axis_before_it():
+    snap = _door_scene()
+    start, goal = (1.2, 3.2), (3.2, 2.025)
+    led = plan(snap, start, goal)
+    plain = plan(snap, start, goal, PlannerConfig(lead_in_m=0.0))
+    assert _straight_before(plain.xy_m, 2.0, 2.025) < 0.3          # the shortcut reaches the axis at the door
+    assert _straight_before(led.xy_m, 2.0, 2.025) >= 0.5           # the lead-in: half a metre on it first
+    lut = cost_lut(PlannerConfig())
+    cells = [snap.geometry.cell_of(*p) for p in led.xy_m]
+    for (y0, x0), (y1, x1) in zip(cells, cells[1:]):
+        assert kernels.segment_clear(snap.lethal, snap.cost, lut, y0, x0, y1, x1, np.inf)
+    assert led.extra["length_m"] < plain.extra["length_m"] + 0.3  # a detour of centimetres, not a loop
+    beyond = led.xy_m[led.xy_m[:, 0] > 2.15]                        # the lead-out: straight on past the far face
+    assert np.abs(beyond[beyond[:, 0] < 2.6, 1] - 2.025).max() < 0.02
+
+
+def test_no_lead_in_on_the_axis_and_every_lead_in_is_clear():
+    snap = _door_scene()
+    on_axis = plan(snap, (0.8, 2.025), (3.2, 2.025))
+    assert len(on_axis.xy_m) == len(plan(snap, (0.8, 2.025), (3.2, 2.025), PlannerConfig(lead_in_m=0.0)).xy_m)
+    lut = cost_lut(PlannerConfig())
+    rng = np.random.default_rng(5)
+    added = 0
+    for _ in range(40):                        # clutter where lead-ins go: they bend round it or are left out
+        tri = snap.tri.copy()
+        for _ in range(3):
+            y, x = int(rng.integers(20, 60)), int(rng.integers(18, 38))
+            tri[y:y + int(rng.integers(1, 6)), x:x + int(rng.integers(1, 6))] = OCCUPIED
+        s2 = make_snapshot(tri)
+        try:
+            led = plan(s2, (0.6, 3.4), (3.2, 2.025))
+        except NoPathFound:
+            with pytest.raises(NoPathFound):   # post-processing never turns a path into no path, nor back
+                plan(s2, (0.6, 3.4), (3.2, 2.025), PlannerConfig(lead_in_m=0.0))
+            continue
+        plain = plan(s2, (0.6, 3.4), (3.2, 2.025), PlannerConfig(lead_in_m=0.0))
+        added += len(led.xy_m) != len(plain.xy_m) or not np.array_equal(led.xy_m, plain.xy_m)
+        cells = [s2.geometry.cell_of(*p) for p in led.xy_m]
+        old = {s2.geometry.cell_of(*p) for p in plain.xy_m}
+        for (y0, x0), (y1, x1) in zip(cells[1:], cells[2:]):       # the exact start may sit off its cell centre
+            if (y0, x0) not in old or (y1, x1) not in old:         # a lead-in's segment (the search's own
+                assert kernels.segment_clear(s2.lethal, s2.cost, lut, y0, x0, y1, x1, np.inf)   # may squeeze)
+    assert added > 10                          # most scenes did get a lead-in

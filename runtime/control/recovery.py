@@ -56,12 +56,17 @@ class RecoveryConfig:
     turn_room_bonus_m: float = 0.1                   # ... ending where it may spin is worth this clearance
     stop_margin_m: float = 0.05                      # checked this much longer, for the base to stop in
     time_slack: float = 2.0                          # abandoned after slack x its nominal duration
+    repeat_radius_m: float = 0.10                    # a motion already started from within this of the pose ...
+    repeat_angle_rad: float = 0.2                    # ... and this of its heading ...
+    repeat_memory_s: float = 60.0                    # ... this recently is not tried again (0 = no memory)
 
     def __post_init__(self) -> None:
         for name in ("speed_mps", "spin_rad", "spin_radps", "time_slack"):
             positive(name, getattr(self, name))
         if not self.distances_m or min(self.distances_m) <= 0 or any(w <= 0 for w in self.arc_radps):
             raise ValueError("distances_m must be non-empty and > 0, arc_radps > 0")
+        if min(self.repeat_radius_m, self.repeat_angle_rad, self.repeat_memory_s) < 0:
+            raise ValueError("repeat_radius_m, repeat_angle_rad and repeat_memory_s must be >= 0")
         if min(self.stop_margin_m, self.heading_weight_m_per_rad, self.turn_room_rad, self.turn_room_bonus_m) < 0:
             raise ValueError("stop_margin_m, heading_weight_m_per_rad and the turn-room values must be >= 0")
 
@@ -85,6 +90,7 @@ class Recovery:
         self.controller = controller
         self.config = config
         self.active: RecoveryMotion | None = None
+        self._started: list[RecoveryMotion] = []     # recent motions (``repeat_memory_s``): none is repeated
 
     def candidates(self) -> list[tuple[str, float, float, float]]:
         """(name, v, omega, duration) of every motion, in tie-break order."""
@@ -111,7 +117,10 @@ class Recovery:
         start_err = _heading_error(pose.yaw_rad, desired_yaw_rad)
         spin_radius = self.robot.circumscribed_radius_m + max(pad, 0.0)
         best: tuple[float, int, RecoveryMotion] | None = None
+        tried = self._tried_here(pose, now)
         for order, (name, v, w, duration) in enumerate(self.candidates()):
+            if name in tried:
+                continue
             end = self._clear_end(window, pad, pose, v, w, duration)
             if end is None:
                 continue
@@ -125,7 +134,19 @@ class Recovery:
             if best is None or key > best[:2]:
                 best = (*key, RecoveryMotion(name, v, w, duration, pose, now, gain, turn))
         self.active = best[2] if best is not None else None
+        if self.active is not None:
+            self._started.append(self.active)
         return self.active
+
+    def _tried_here(self, pose: Pose2D, now: float) -> set[str]:
+        """Names of the motions started from about this pose within ``repeat_memory_s``: the same motion from
+        the same pose would end where the last one did, and the robot would come back the same way (a robot
+        nose-in to a wall backing straight out and driving straight back in, again and again)."""
+        c = self.config
+        self._started = [m for m in self._started if now - m.started_s < c.repeat_memory_s]
+        return {m.name for m in self._started
+                if math.hypot(pose.x_m - m.start.x_m, pose.y_m - m.start.y_m) <= c.repeat_radius_m
+                and abs(wrap_angle(pose.yaw_rad - m.start.yaw_rad)) <= c.repeat_angle_rad}
 
     def step(self, snapshot: MapSnapshot, pose: Pose2D, now: float) -> VelocityCommand | None:
         """The command for the running motion, or None when it has finished, timed out or would touch (it is

@@ -24,6 +24,7 @@ from ..messages import Path
 from . import kernels
 from .config import PlannerConfig
 from .failures import GoalOccupied, NoPathFound, PlannerTimedOut, StartOccupied
+from .lead_in import add_lead_ins
 
 # Tie-break: inflate the heuristic by one part in a million so that, among equal-f nodes, the one nearer the goal
 # is expanded first (far fewer expansions in open space); paths stay within 1e-6 of optimal.
@@ -174,7 +175,11 @@ class AStarPlanner:
         path_cells = search.cells()
         kept = (kernels.prune(path_cells, lethal, cost, lut, config.prune_keep_cost) if config.prune
                 else np.arange(len(path_cells)))
-        return _to_path(snapshot, path_cells, kept, start_xy, goal_xy, search, s_cell != search_start)
+        vertices = path_cells[kept]
+        if config.prune:
+            tight = cost[vertices[:, 0], vertices[:, 1]] >= config.prune_keep_cost
+            vertices = add_lead_ins(vertices, tight, lethal, cost, lut, config.lead_in_m, geo.resolution_m)
+        return _to_path(snapshot, vertices, len(path_cells), start_xy, goal_xy, search, s_cell != search_start)
 
     def _run_bounded(self, search: _Search, expired: Callable[[], bool] | None, cells: dict) -> None:
         config = self.config
@@ -199,18 +204,18 @@ def plan(snapshot: MapSnapshot, start_xy: tuple[float, float], goal_xy: tuple[fl
     return AStarPlanner(config).plan(snapshot, start_xy, goal_xy, expired=expired)
 
 
-def _to_path(snapshot: MapSnapshot, path_cells: np.ndarray, kept: np.ndarray, start_xy, goal_xy,
+def _to_path(snapshot: MapSnapshot, vertices: np.ndarray, n_cells: int, start_xy, goal_xy,
              search: _Search, escaped: bool) -> Path:
     geo = snapshot.geometry
-    centres = np.column_stack((geo.origin_x_m + (path_cells[kept, 1] + 0.5) * geo.resolution_m,
-                               geo.origin_y_m + (path_cells[kept, 0] + 0.5) * geo.resolution_m))
+    centres = np.column_stack((geo.origin_x_m + (vertices[:, 1] + 0.5) * geo.resolution_m,
+                               geo.origin_y_m + (vertices[:, 0] + 0.5) * geo.resolution_m))
     # Exact endpoints: the robot is not at its cell's centre, nor is the goal. An escaped start keeps the
     # free cell it escaped to as the first waypoint after the robot.
     inner = centres[0:-1] if escaped else centres[1:-1]
     xy = np.vstack((np.array([start_xy]), inner, np.array([goal_xy])))
     length = float(np.hypot(*np.diff(xy, axis=0).T).sum())
     extra = {"cost_m": search.cost_cells() * geo.resolution_m, "length_m": length,
-             "expansions": search.expansions, "cells": int(len(path_cells))}
+             "expansions": search.expansions, "cells": int(n_cells)}
     xy.setflags(write=False)
     return Path(stamp_s=snapshot.stamp_s, xy_m=xy, extra=extra)
 

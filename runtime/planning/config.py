@@ -26,6 +26,8 @@ class PlannerConfig:
                                         # a wall: a door narrower than ~0.68 m); 256 = off. 126 (~0.37 m) also
                                         # caught 0.72 m doors but left staircases round corridor corners
     start_escape_radius_m: float = 0.0  # a start inside lethal cells may step to the nearest free cell this close
+    lead_in_m: float = 0.5              # the path meets a tight opening's axis this far before it and leaves it as
+                                        # far beyond (lead_in.py); 0 = off
 
     def __post_init__(self) -> None:
         if self.cost_weight < 0:
@@ -38,5 +40,7 @@ class PlannerConfig:
         positive("deadline_check_every", self.deadline_check_every)
         if not self.heuristic_weight >= 1.0:
             raise ValueError(f"heuristic_weight must be >= 1 (got {self.heuristic_weight})")
+        if self.lead_in_m < 0:
+            raise ValueError(f"lead_in_m must be >= 0 (got {self.lead_in_m})")
         if self.start_escape_radius_m < 0:
             raise ValueError(f"start_escape_radius_m must be >= 0 (got {self.start_escape_radius_m})")

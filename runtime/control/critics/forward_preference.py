@@ -26,6 +26,8 @@ from ...config import positive
 from ...frames import wrap_angle
 from .base import CriticContext, CriticResult
 
+ROTATE_CLEARANCE_M = 0.05   # beyond the circumscribed radius: the padding, and a cell of the distance's rounding
+
 
 @dataclass(frozen=True)
 class ForwardPreferenceConfig:
@@ -37,12 +39,17 @@ class ForwardPreferenceConfig:
     clearance_slowdown_m: float = 0.25   # clearance below which the wanted speed falls (0 = off)
     min_speed_fraction: float = 0.4      # floor of the turn and clearance regulation, times max_v: 0.4 m/s
                                          # turns on a 0.27 m radius at 1.5 rad/s
+    rotate_to_heading_rad: float = 0.6   # facing farther than this from the path's direction just ahead, the
+                                         # wanted speed is 0: turn (in place where it may) before driving; 0 = off
+    heading_ahead_m: float = 0.3         # ... that direction: of the path this far ahead
 
     def __post_init__(self) -> None:
         positive("slowdown_radius_m", self.slowdown_radius_m)
         positive("turn_slowdown_rad", self.turn_slowdown_rad)
-        if min(self.scale, self.reverse_penalty, self.clearance_slowdown_m, self.turn_lookahead_m) < 0:
-            raise ValueError("scale, reverse_penalty, clearance_slowdown_m and turn_lookahead_m must be >= 0")
+        if min(self.scale, self.reverse_penalty, self.clearance_slowdown_m, self.turn_lookahead_m,
+               self.rotate_to_heading_rad, self.heading_ahead_m) < 0:
+            raise ValueError("scale, reverse_penalty, clearance_slowdown_m, turn_lookahead_m, rotate_to_heading_rad "
+                             "and heading_ahead_m must be >= 0")
         if not 0.0 < self.min_speed_fraction <= 1.0:
             raise ValueError(f"min_speed_fraction must be in (0, 1] (got {self.min_speed_fraction})")
 
@@ -67,7 +74,24 @@ class ForwardPreferenceCritic:
             clearance = ctx.start_dist_m - ctx.robot.inscribed_radius_m
             factor = min(factor, 1.0 - (1.0 - c.min_speed_fraction) * min(1.0, max(0.0, 1.0 - clearance
                                                                                       / c.clearance_slowdown_m)))
+        factor = min(factor, self._heading_factor(ctx))
         return ctx.robot.max_v_mps * factor
+
+    def _heading_factor(self, ctx: CriticContext) -> float:
+        """Nav2 RPP's rotate-to-heading: a robot facing farther than ``rotate_to_heading_rad`` from its path turns
+        before it drives (0, else 1). A ramp down from 0.2 rad instead did worse on the door scenes. Driving
+        off while turning, it swings a body width off the path and comes back onto it at an angle, and a door a
+        few centimetres wider than the body cannot be entered at an angle (a 45-degree start on a 0.66 m door's
+        axis stalled at its jambs 17 degrees off). Only where it may rotate in place: nosed into a corner, a robot
+        told to stand still and turn would creep there for good."""
+        c = self.config
+        headings = ctx.local_path.headings
+        if c.rotate_to_heading_rad <= 0 or len(headings) == 0:
+            return 1.0
+        if not ctx.start_dist_m >= ctx.robot.circumscribed_radius_m + ROTATE_CLEARANCE_M:
+            return 1.0              # it may not rotate in place here (controller step 4): drive out first
+        i = min(len(headings) - 1, int(round(c.heading_ahead_m / ctx.local_path.spacing_m)))
+        return 0.0 if abs(wrap_angle(float(headings[i]) - ctx.pose.yaw_rad)) > c.rotate_to_heading_rad else 1.0
 
     def evaluate(self, ctx: CriticContext) -> CriticResult:
         v = np.ascontiguousarray(ctx.rollouts.v_mps, dtype=np.float64)
@@ -91,6 +115,7 @@ class ForwardPreferenceCritic:
             clearance = ctx.start_dist_m - ctx.robot.inscribed_radius_m
             factor = min(factor, 1.0 - (1.0 - c.min_speed_fraction) * min(1.0, max(0.0, 1.0 - clearance
                                                                                       / c.clearance_slowdown_m)))
+        factor = min(factor, self._heading_factor(ctx))
         wanted = ctx.robot.max_v_mps * factor
         v = ctx.rollouts.v_mps
         max_v = ctx.robot.max_v_mps

@@ -1,0 +1,168 @@
+"""Straight lead-ins and lead-outs at tight openings: the path meets a door along its axis, a body length early.
+
+Why: a 0.58 m robot in a 0.66 m door has 4 cm a side, so it must enter within a few degrees of the opening's axis.
+Pruning keeps the search's own cells through the opening (``prune_keep_cost``), but the shortcut that arrives
+there may bend onto the axis only ~0.1 m before the jambs' faces: the robot's front is then already between the
+jambs while its heading is still turning, DWA finds no legal way to finish the turn (a rotation there swings a
+corner into a jamb) and the robot stalls nose-in at 10-20 degrees, backs off, and comes in the same way again.
+With a lead-in the path reaches the axis ``lead_m`` before the opening, where the robot can still turn, and leaves
+it as far beyond (the rear corners clear the jambs before the next turn). 
+
+The opening is where the path runs through tight cells (cost byte >= ``prune_keep_cost``: within ~0.34 m of
+walls on both sides); its axis comes from the walls around the first (last) ``axis_cells`` of those cells
+(``opening_axis``), not from the cells themselves: on a 5 cm grid the search's staircase through a door at 10
+degrees to the grid read 16. A lead-in is added only where the path arrives off that axis by
+more than ``min_turn_rad``, only where both new segments are clear in the planner's own line-of-sight sense
+(``kernels.segment_clear``: no lethal or unknown cell), and never behind the vertex before it (no backtracking).
+Of the lengths from ``lead_m`` down to half of it, the longest whose point lies off the cost ramp (farther than
+the circumscribed radius from every wall, where the robot may turn in place) is taken, else the one with the
+lowest cost: a side door off a 1.0 m corridor gets its lead point on the corridor's centre line, where the robot
+can turn the 90 degrees in place, not 8 cm past it, where it cannot. With no clear length the path is left as
+it was.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import kernels
+
+WALL_RADIUS_M = 0.8         # the walls within this of an opening give its axis (``opening_axis``)
+LEAD_FRACTIONS = (1.0, 0.85, 0.7, 0.5)   # lead lengths tried, times lead_m: the longest off the cost ramp wins
+
+
+def principal_direction(cells: np.ndarray) -> np.ndarray:
+    """Unit vector (dy, dx) of the cells' principal axis, oriented from the first cell towards the last."""
+    pts = cells.astype(np.float64)
+    centred = pts - pts.mean(axis=0)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    d = vt[0]
+    if float(np.dot(pts[-1] - pts[0], d)) < 0:
+        d = -d
+    return d
+
+
+def _tight_runs(tight: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) index pairs of the maximal runs of True."""
+    runs, i, n = [], 0, len(tight)
+    while i < n:
+        if tight[i]:
+            j = i
+            while j + 1 < n and tight[j + 1]:
+                j += 1
+            runs.append((i, j))
+            i = j + 1
+        else:
+            i += 1
+    return runs
+
+
+def opening_axis(lethal: np.ndarray, cells: np.ndarray, radius_cells: float) -> np.ndarray:
+    """The opening's axis at the path cells ``cells`` (a stretch of a tight run, first to last): the walls
+    around it, i.e. the lethal cells within ``radius_cells`` of the stretch's middle, lie along one line (a door's
+    wall) or along two parallel ones (a corridor); the axis is that line's direction or its normal, whichever lies
+    nearer the cells' own direction, which on a 5 cm grid is good to ~15 degrees only (a staircase) where the
+    walls' is good to a degree or two. The cells' own direction when the walls give no clear line."""
+    rough = principal_direction(cells)
+    centre = cells.mean(axis=0)
+    r = int(math.ceil(radius_cells))
+    y0, x0 = max(int(centre[0]) - r, 0), max(int(centre[1]) - r, 0)
+    iy, ix = np.nonzero(lethal[y0:int(centre[0]) + r + 1, x0:int(centre[1]) + r + 1])
+    pts = np.column_stack((iy + y0, ix + x0)).astype(np.float64)
+    pts = pts[((pts - centre) ** 2).sum(axis=1) <= radius_cells ** 2]
+    if len(pts) < 8:
+        return rough
+    centred = pts - pts.mean(axis=0)
+    _, sv, vt = np.linalg.svd(centred, full_matrices=False)
+    if sv[0] < 1.5 * sv[1]:
+        return rough                                    # clutter, not a wall
+    along, normal = vt[0], np.array([-vt[0][1], vt[0][0]])
+    axis = along if abs(float(along @ rough)) >= abs(float(normal @ rough)) else normal
+    return axis if float(axis @ rough) >= 0 else -axis
+
+
+def _clear(lethal, cost, lut, a: np.ndarray, b: np.ndarray, max_mult: float) -> bool:
+    ia, ib = np.rint(a).astype(np.int64), np.rint(b).astype(np.int64)
+    return bool(kernels.segment_clear(lethal, cost, lut, ia[0], ia[1], ib[0], ib[1], max_mult))
+
+
+def _on_axis_until(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, tolerance_cells: float) -> int:
+    """Walking from vertex ``end`` by ``step`` (-1 back, +1 on), the last index still on the axis line through it
+    (within ``tolerance_cells``) and on the axis's side."""
+    k = end
+    origin = vertices[end]
+    while 0 <= k + step < len(vertices):
+        rel = vertices[k + step] - origin
+        along = float(np.dot(rel, axis))
+        if along <= 0 or abs(float(rel[0] * axis[1] - rel[1] * axis[0])) > tolerance_cells:
+            break
+        k += step
+    return k
+
+
+def _lead(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, lead_cells: float, lethal, cost, lut,
+          max_mult: float) -> tuple[int, int, np.ndarray] | None:
+    """A replacement (lo, hi, point): the vertices strictly between the opening's ``end`` and the first vertex at
+    least the lead length out along the axis (``step`` gives the side) become the lead point, when the path's own
+    stretch on the axis is shorter than the lead and both new segments are clear (which length: the docstring
+    above)."""
+    n = len(vertices)
+    k = _on_axis_until(vertices, end, step, axis, tolerance_cells=0.75)
+    if not 0 <= k + step < n:
+        return None                                     # the path's end itself is on the axis
+    if float(np.dot(vertices[k] - vertices[end], axis)) >= 0.9 * lead_cells:
+        return None                                     # already straight for long enough
+    h, w = lethal.shape
+    e = vertices[end]
+    best: tuple[int, int, int, np.ndarray] | None = None     # (cost byte, lo, hi, point)
+    for frac in LEAD_FRACTIONS:
+        length = lead_cells * frac
+        p = e + axis * length
+        if not (0 <= p[0] <= h - 1 and 0 <= p[1] <= w - 1):
+            continue
+        a = end + step                                  # the anchor: the first vertex out beyond the lead point
+        while 0 <= a < n and float(np.dot(vertices[a] - e, axis)) < length:
+            a += step
+        if not 0 <= a < n:
+            continue                                    # the robot (or the goal) is nearer than that: no room
+        if _clear(lethal, cost, lut, e, p, max_mult) and _clear(lethal, cost, lut, p, vertices[a], max_mult):
+            lo, hi = (a + 1, end) if step < 0 else (end + 1, a)
+            c = int(cost[int(round(p[0])), int(round(p[1]))])
+            if best is None or c < best[0]:
+                best = (c, lo, hi, p)
+            if c == 0:
+                break                                   # off the ramp: the robot may turn in place there
+    return None if best is None else best[1:]
+
+
+def add_lead_ins(vertices: np.ndarray, tight: np.ndarray, lethal: np.ndarray, cost: np.ndarray, lut: np.ndarray,
+                 lead_m: float, resolution_m: float, axis_cells: int = 6) -> np.ndarray:
+    """The path's vertex cells (n, 2: iy, ix) as float cell coordinates, with a lead-in / lead-out point at each
+    tight run (see the module's docstring). ``tight`` flags the vertices in a tight cell; ``lut`` is the
+    planner's cost multipliers."""
+    out = vertices.astype(np.float64)
+    runs = [r for r in _tight_runs(tight) if r[1] - r[0] >= 2]
+    if lead_m <= 0 or len(vertices) < 3 or not runs:
+        return out
+    radius = WALL_RADIUS_M / resolution_m
+    max_mult = float(lut[np.isfinite(lut)].max())
+    lead_cells = lead_m / resolution_m
+    edits: list[tuple[int, int, np.ndarray]] = []
+    for first, last in runs:
+        run = out[first:last + 1]
+        back = -opening_axis(lethal, run[:axis_cells], radius)
+        on = opening_axis(lethal, run[-axis_cells:], radius)
+        for edit in (_lead(out, first, -1, back, lead_cells, lethal, cost, lut, max_mult),
+                     _lead(out, last, +1, on, lead_cells, lethal, cost, lut, max_mult)):
+            if edit is not None and (not edits or edit[0] >= edits[-1][1]):
+                edits.append(edit)
+    if not edits:
+        return out
+    parts, i = [], 0
+    for lo, hi, p in edits:
+        parts.extend(out[i:lo])
+        parts.append(p)
+        i = hi
+    parts.extend(out[i:])
+    return np.asarray(parts, dtype=np.float64)
