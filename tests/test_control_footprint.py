@@ -167,3 +167,45 @@ def test_circle_clear_is_the_exact_point_to_square_distance():
         if abs(d.min() - r) < 1e-9:
             continue
         assert window.circle_clear(x, y, r) == bool(d.min() > r)
+
+
+def _wall_points(rng, revs=5, x_face=1.0, n=40, sigma=0.004):
+    """A wall face at x = x_face (y in [0.6, 1.4]) seen by ``revs`` revolutions: (xy, rev)."""
+    xy, rev = [], []
+    for r in range(revs):
+        y = np.linspace(0.6, 1.4, n)
+        xy.append(np.column_stack((x_face + rng.normal(0.0, sigma, n), y)))
+        rev.append(np.full(n, r))
+    return np.vstack(xy), np.concatenate(rev)
+
+
+def _window_points(window):
+    return np.column_stack((window.origin_x_m + window.point_uv[:, 0] * window.resolution_m,
+                            window.origin_y_m + window.point_uv[:, 1] * window.resolution_m))
+
+
+def test_a_lone_range_outlier_is_not_the_wall_but_a_new_obstacle_is_kept():
+    from dataclasses import replace
+    from runtime.mapping.hits import HitPoints
+    rng = np.random.default_rng(3)
+    tri = np.full((40, 40), FREE, np.uint8)
+    tri[:, 20:] = OCCUPIED                                   # the grid's wall: cells from x = 1.0
+    wall, rev = _wall_points(rng)
+    outlier = np.array([[0.955, 1.02]])                      # 4.5 cm short, newest revolution, a FREE cell
+    new = np.array([[0.62, 0.41]])                           # a first sighting, in a cell the grid marked
+    tri[8, 12] = OCCUPIED
+    xy = np.vstack((wall, outlier, new))
+    revs = np.concatenate((rev, [4, 4]))
+    mark = xy + [0.03, 0.0]
+    hits = HitPoints(xy, mark, revs, revs == 4, support_m=0.015, support_points=3)
+    snap = replace(snapshot_of(tri), hits=hits)
+    pts = _window_points(ObstacleWindow.around(snap, 0.8, 1.0, 0.6))
+    assert not np.any(np.all(np.isclose(pts, outlier), axis=1))          # dropped ...
+    assert np.any(np.all(np.isclose(pts, new), axis=1))                  # ... a lone point where the grid agrees: kept
+    assert np.count_nonzero(pts[:, 0] > 0.98) >= 40                      # the wall's own points stay
+    plain = _window_points(ObstacleWindow.around(replace(snap, hits=replace(hits, support_points=0)), 0.8, 1.0, 0.6))
+    assert np.any(np.all(np.isclose(plain, outlier), axis=1))            # without the test it is the wall
+    w = ObstacleWindow.around(snap, 0.8, 1.0, 0.6)
+    assert w.circle_clear(0.665, 1.02, 0.30)                 # a disc reaching 1 cm past the outlier: clear now,
+    assert not ObstacleWindow.around(replace(snap, hits=replace(hits, support_points=0)), 0.8, 1.0, 0.6
+                                     ).circle_clear(0.665, 1.02, 0.30)          # blocked by it before

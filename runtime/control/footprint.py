@@ -100,7 +100,8 @@ class ObstacleWindow:
         start = np.zeros(size * size + 1, dtype=np.int64)
         uv = np.empty((len(hits), 2))
         _build_window(snapshot.tri, snapshot.cost, y0, x0, bool(unknown_is_obstacle), np.float32(res), occ, cost,
-                      nxt, dist, hits.xy_m, hits.mark_xy_m, hits.rev, hits.last_look, ox, oy, res, start, uv)
+                      nxt, dist, hits.xy_m, hits.mark_xy_m, hits.rev, hits.last_look, ox, oy, res, start, uv,
+                      float(hits.support_m), int(hits.support_points))
         return cls(occ=occ, dist_m=dist, origin_x_m=ox, origin_y_m=oy, resolution_m=res, next_occ=nxt, cost=cost,
                    point_start=start, point_uv=uv[:start[-1]])
 

@@ -11,7 +11,7 @@ import math
 import numba
 import numpy as np
 
-from ..mapping.snapshot import OCCUPIED, UNKNOWN
+from ..mapping.snapshot import FREE, OCCUPIED, UNKNOWN
 
 FAR_M = 1.0e6            # distance reported where the window holds no obstacle at all
 UNKNOWN_COST = 255       # MapSnapshot.cost of an unknown cell (the map stage's code)
@@ -19,12 +19,13 @@ UNKNOWN_COST = 255       # MapSnapshot.cost of an unknown cell (the map stage's 
 
 @numba.njit(cache=True, nogil=True)
 def _build_window(tri, cost_src, y0, x0, unknown_is_obstacle, res32, occ, cost, nxt, dist, hxy, hmark, hrev, hlast,
-                  ox, oy, res, start, uv):  # pragma: no cover - compiled
+                  ox, oy, res, start, uv, support_m=0.0, support_points=0):  # pragma: no cover - compiled
     """One pass for ``ObstacleWindow.around``: the crop of ``tri`` (cells beyond the map free, or occupied with
     ``unknown_is_obstacle``) as 0/1 ``occ``, the cost crop (UNKNOWN_COST beyond the map), the points that replace
     the cells they explain (``start``/``uv``, see ``around``: per cell, the newest revolution's points and every
-    point that is its position's last look, ``hlast``), the next-occupied-column table and the distance transform
-    in metres (FAR_M everywhere when nothing is occupied)."""
+    point that is its position's last look, ``hlast``; with ``support_points`` > 0 only the points ``_supported``
+    keeps, in the cells where it keeps any), the next-occupied-column table and the distance transform in metres
+    (FAR_M everywhere when nothing is occupied)."""
     h, w = occ.shape
     gh, gw = tri.shape
     outside = 1 if unknown_is_obstacle else 0
@@ -45,15 +46,21 @@ def _build_window(tri, cost_src, y0, x0, unknown_is_obstacle, res32, occ, cost, 
         explained = np.zeros(h * w, np.uint8)
         cell = np.full(n, -1, np.int64)
         for k in range(n):
+            ix = int(math.floor((hxy[k, 0] - ox) / res))
+            iy = int(math.floor((hxy[k, 1] - oy) / res))
+            if 0 <= ix < w and 0 <= iy < h:
+                cell[k] = iy * w + ix
+        if support_points > 0:
+            _supported(tri, y0, x0, w, h, cell, hxy, hrev, hlast, support_m, support_points)
+        for k in range(n):
+            c = cell[k]
+            if c == -2:
+                continue                                 # an outlier: it explains no cell
             ix = int(math.floor((hmark[k, 0] - ox) / res))
             iy = int(math.floor((hmark[k, 1] - oy) / res))
             if 0 <= ix < w and 0 <= iy < h:
                 explained[iy * w + ix] = 1
-            ix = int(math.floor((hxy[k, 0] - ox) / res))
-            iy = int(math.floor((hxy[k, 1] - oy) / res))
-            if 0 <= ix < w and 0 <= iy < h:
-                c = iy * w + ix
-                cell[k] = c
+            if c >= 0:
                 explained[c] = 1
                 if hrev[k] > newest[c]:
                     newest[c] = hrev[k]
@@ -85,6 +92,71 @@ def _build_window(tri, cost_src, y0, x0, unknown_is_obstacle, res32, occ, cost, 
         _distance_transform(occ, res32, dist)
     else:
         dist[:, :] = np.float32(FAR_M)
+
+
+@numba.njit(cache=True, nogil=True)
+def _supported(tri, y0, x0, w, h, cell, hxy, hrev, hlast, support_m, support_points):  # pragma: no cover
+    """The outlier test (hits.py, "Outliers"): a point passes with ``support_points`` points of other revolutions
+    within ``support_m``, or when it is held because its position went blind (an older last look: no later
+    revolution could have confirmed it; the wall corner beside the body, tests/test_collision_regressions.py).
+    In a cell where some point passes, the others are dropped (``cell[k] = -1``: they still explain cells); in
+    a cell where none passes and the grid holds it FREE, all are outliers (``cell[k] = -2``: they explain
+    nothing); elsewhere (occupied, unknown, beyond the map) they all stay. Points are bucketed by window cell
+    once; a point's search is its cell's 3 x 3 neighbourhood (``support_m`` is at most a cell) and stops at
+    ``support_points``."""
+    n = cell.shape[0]
+    newest_rev = hrev.max()
+    count = np.zeros(h * w + 1, np.int64)
+    for k in range(n):
+        if cell[k] >= 0:
+            count[cell[k] + 1] += 1
+    for c in range(h * w):
+        count[c + 1] += count[c]
+    order = np.empty(n, np.int64)
+    fill = count[:h * w].copy()
+    for k in range(n):
+        if cell[k] >= 0:
+            order[fill[cell[k]]] = k
+            fill[cell[k]] += 1
+    r2 = support_m * support_m
+    ok = np.zeros(n, np.bool_)
+    cell_ok = np.zeros(h * w, np.bool_)
+    for k in range(n):
+        c = cell[k]
+        if c < 0:
+            continue
+        found = support_points if (hlast[k] and hrev[k] < newest_rev) else 0
+        iy, ix = c // w, c % w
+        for ny in range(max(iy - 1, 0), min(iy + 2, h)):
+            if found >= support_points:
+                break
+            for nx in range(max(ix - 1, 0), min(ix + 2, w)):
+                if found >= support_points:
+                    break
+                nc = ny * w + nx
+                for q in range(count[nc], count[nc + 1]):
+                    j = order[q]
+                    if hrev[j] != hrev[k]:
+                        dx = hxy[j, 0] - hxy[k, 0]
+                        dy = hxy[j, 1] - hxy[k, 1]
+                        if dx * dx + dy * dy <= r2:
+                            found += 1
+                            if found >= support_points:
+                                break
+        if found >= support_points:
+            ok[k] = True
+            cell_ok[c] = True
+    gh, gw = tri.shape
+    for k in range(n):
+        c = cell[k]
+        if c < 0 or ok[k]:
+            continue
+        if cell_ok[c]:
+            cell[k] = -1
+        else:
+            gy, gx = y0 + c // w, x0 + c % w
+            if 0 <= gy < gh and 0 <= gx < gw and tri[gy, gx] == FREE:
+                cell[k] = -2
 
 
 @numba.njit(cache=True, nogil=True)

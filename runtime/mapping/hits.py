@@ -20,6 +20,14 @@ robot (inside the box, which reaches ~5 cm beyond the body) vanished from the fo
 sighting, in a grid cell that is free (the corner's tip is a sliver of it): DWA then turned the body into it
 (dm_train_img_1605_c10, ``packets``, tests/test_collision_regressions.py).
 
+Outliers: a range a few sigma short puts a point in front of its surface, and on a face the beam meets nearly
+head-on that is a point inside the opening: a side door's far jamb, seen from the corridor, measured 5 cm inside its
+face in the window's points, the side door 0.59 m, and the passage check refused a 0.66 m door. A surface is seen
+by every revolution, a range outlier once, so a point counts only where ``support_points`` points of other
+revolutions lie within ``support_m`` of it (the window's build, control/window_build.py: ``_supported``). Where no
+point of a cell passes, the cell keeps its newest revolution's points as before (an obstacle seen for the first
+time is not dropped), and a point held because its position went blind always counts.
+
 Noise: with ``median_beams`` = 3 a hit's range is the median of its own and its two azimuth neighbours' when all
 three are hits within ``median_window_m`` of each other (one surface): exact on a straight wall, about two thirds
 of the per-beam noise, and a convex corner's tip moves back by at most one bin's worth of range.
@@ -40,6 +48,8 @@ class HitMemoryConfig:
     keep_radius_m: float = 3.0          # returns farther than this from where they were seen are not kept
     median_beams: int = 3               # 1 = raw ranges; 3 = median of each hit and its azimuth neighbours
     median_window_m: float = 0.05       # ... only when the three ranges lie within this of each other
+    support_m: float = 0.015            # a point counts where ``support_points`` points of other revolutions lie
+    support_points: int = 3             # this near it (a range outlier is not the wall); 0 = every point counts
 
     def __post_init__(self) -> None:
         if self.memory_revolutions < 0:
@@ -47,8 +57,8 @@ class HitMemoryConfig:
         positive("keep_radius_m", self.keep_radius_m)
         if self.median_beams not in (1, 3):
             raise ValueError("median_beams must be 1 or 3")
-        if self.median_window_m < 0:
-            raise ValueError("median_window_m must be >= 0")
+        if self.median_window_m < 0 or not 0 <= self.support_m <= 0.05 or self.support_points < 0:
+            raise ValueError("median_window_m must be >= 0, support_m in [0, 0.05] (a cell), support_points >= 0")
 
 
 @dataclass(frozen=True)
@@ -91,6 +101,8 @@ class HitPoints:
     mark_xy_m: np.ndarray
     rev: np.ndarray
     last_look: np.ndarray | None = None      # None: as the newest revolution only (every rev's newest is)
+    support_m: float = 0.0                   # HitMemoryConfig.support_m / support_points (the window's outlier test)
+    support_points: int = 0
 
     def __post_init__(self) -> None:
         if self.last_look is None:
@@ -179,4 +191,5 @@ class HitMemory:
         crops them). No copy: the stacks are replaced, never written, so a snapshot's arrays stay as they were."""
         if self._seq == 0:
             return HitPoints.empty()
-        return HitPoints(self._xy, self._mark, self._rev, self._last)
+        return HitPoints(self._xy, self._mark, self._rev, self._last, self.config.support_m,
+                         self.config.support_points)
