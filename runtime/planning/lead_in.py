@@ -6,14 +6,15 @@ there may bend onto the axis only ~0.1 m before the jambs' faces: the robot's fr
 jambs while its heading is still turning, DWA finds no legal way to finish the turn (a rotation there swings a
 corner into a jamb) and the robot stalls nose-in at 10-20 degrees, backs off, and comes in the same way again.
 With a lead-in the path reaches the axis ``lead_m`` before the opening, where the robot can still turn, and leaves
-it as far beyond (the rear corners clear the jambs before the next turn). 
+it as far beyond (the rear corners clear the jambs before the next turn).
 
 The opening is where the path runs through tight cells (cost byte >= ``prune_keep_cost``: within ~0.34 m of
 walls on both sides); its axis comes from the walls around the first (last) ``axis_cells`` of those cells
 (``opening_axis``), not from the cells themselves: on a 5 cm grid the search's staircase through a door at 10
-degrees to the grid read 16. A lead-in is added only where the path arrives off that axis by
-more than ``min_turn_rad``, only where both new segments are clear in the planner's own line-of-sight sense
-(``kernels.segment_clear``: no lethal or unknown cell), and never behind the vertex before it (no backtracking).
+degrees to the grid read 16. A lead-in is added only where the path's own stretch on that axis next to the
+opening is shorter than 0.9 of the lead, only where both new segments are clear in the planner's own
+line-of-sight sense (``kernels.segment_clear``: no lethal or unknown cell), and never behind the vertex before it
+(no backtracking).
 Of the lengths from ``lead_m`` down to half of it, the longest whose point lies off the cost ramp (farther than
 the circumscribed radius from every wall, where the robot may turn in place) is taken, else the one with the
 lowest cost: a side door off a 1.0 m corridor gets its lead point on the corridor's centre line, where the robot
