@@ -457,4 +457,4 @@ def test_zenoh_thread_cpu_counts_from_first_sight_and_never_goes_back():
     assert 0.25 <= seen <= 0.5
     leave.set()
     t.join(10)
-    assert cpu() == seen                             # it exited: nothing subtracted
+    assert seen <= cpu() <= seen + 0.01              # it exited: nothing subtracted (its last wake-up may add µs)
