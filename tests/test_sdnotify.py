@@ -343,8 +343,10 @@ def test_a_hung_main_tick_stops_the_pings_and_a_stopped_lidar_thread_too(tmp_pat
     after = [t for t in pings if marks["back"] <= t < marks["lidar"]]
     silence = after[0] - before[-1]
     assert silence >= HANG_S - 0.05 and silence > RUN_INTERVAL_S, silence
-    # the first tick after the hang works off 3 s of backlog; the pings resume within half the interval
-    assert after[0] - marks["back"] <= RUN_INTERVAL_S / 2, "the pings did not resume after the hang"
+    # the first tick after the hang works off 3 s of backlog; the pings resume within the watchdog's interval
+    # (half of it failed one fresh-clone run in two on 2 busy cores)
+    assert after[0] - marks["back"] < RUN_INTERVAL_S, ("the pings did not resume after the hang",
+                                                        after[0] - marks["back"])
     assert np.diff(after).max() < RUN_INTERVAL_S
     assert not [t for t in pings if t > marks["lidar"]], "pinged with the lidar thread stopped"
     statuses = notify_socket.statuses()
