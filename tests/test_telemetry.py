@@ -255,8 +255,10 @@ def test_a_sleeping_subscriber_and_a_killed_peer_leave_loop_timing_unchanged(rob
     assert len(during) >= 6
     print("before", before, "\nduring", during)
     mean = lambda ws, k: sum(w[k] for w in ws) / len(ws)          # noqa: E731
+    # A publisher that blocked on the sleeper would stall the tick for its 5 s: a window near 0 Hz with a max of
+    # seconds. 70 Hz per window leaves room for a CI run where the whole suite shares 2 cores (78 Hz was read once).
     for w in during:
-        assert w["max_ms"] < 100.0 and w["hz"] > 80, w
+        assert w["max_ms"] < 100.0 and w["hz"] > 70, w
     assert mean(during, "hz") >= mean(before, "hz") - 5
     assert mean(during, "late") <= mean(before, "late") + 10
     assert mean(during, "can_lagged") <= mean(before, "can_lagged") + 5
