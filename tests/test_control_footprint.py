@@ -190,7 +190,7 @@ def test_a_lone_range_outlier_is_not_the_wall_but_a_new_obstacle_is_kept():
     rng = np.random.default_rng(3)
     tri = np.full((40, 40), FREE, np.uint8)
     tri[:, 20:] = OCCUPIED                                   # the grid's wall: cells from x = 1.0
-    wall, rev = _wall_points(rng)
+    wall, rev = _wall_points(rng, n=160)                     # 5 mm apart: a VLP-16 bin at 1.4 m
     outlier = np.array([[0.955, 1.02]])                      # 4.5 cm short, newest revolution, a FREE cell
     new = np.array([[0.62, 0.41]])                           # a first sighting, in a cell the grid marked
     tri[8, 12] = OCCUPIED
@@ -209,3 +209,30 @@ def test_a_lone_range_outlier_is_not_the_wall_but_a_new_obstacle_is_kept():
     assert w.circle_clear(0.665, 1.02, 0.30)                 # a disc reaching 1 cm past the outlier: clear now,
     assert not ObstacleWindow.around(replace(snap, hits=replace(hits, support_points=0)), 0.8, 1.0, 0.6
                                      ).circle_clear(0.665, 1.02, 0.30)          # blocked by it before
+
+
+def test_a_short_range_among_many_revolutions_is_not_the_wall_though_the_noise_surrounds_it():
+    """Where revolutions crowd (a jamb seen for 2 s at 0.4 m), the face's own noise tail fills a 1.5 cm disc
+    round a range a few sigma short, so a disc test kept such points (a side door's far jamb measured 3.7 cm
+    inside its face). Support must come from in front along the point's own beam: a short point has only the
+    rarer, shorter ones there, a point on the face half its revolutions."""
+    from dataclasses import replace
+    from runtime.mapping.hits import HitPoints
+    rng = np.random.default_rng(5)
+    tri = np.full((40, 40), FREE, np.uint8)
+    tri[:, 20:] = OCCUPIED
+    wall, rev = _wall_points(rng, revs=20, n=160, sigma=0.01)          # the median of three's 1 cm
+    short = np.array([[0.970, 0.85], [0.970, 1.02], [0.970, 1.2]])      # 3 cm (3 sigma) short, newest revolution
+    xy = np.vstack((wall, short))
+    revs = np.concatenate((rev, [19, 19, 19]))
+    mark = xy + [0.03, 0.0]                                  # beams along +x: the sensor is to the left
+    hits = HitPoints(xy, mark, revs, revs == 19, support_m=0.015, support_points=5)
+    snap = replace(snapshot_of(tri), hits=hits)
+
+    def kept_short(h):
+        pts = _window_points(ObstacleWindow.around(replace(snap, hits=h), 0.8, 1.0, 0.6))
+        return int(np.count_nonzero(np.isclose(pts[:, None, :], short[None]).all(axis=2).any(axis=1)))
+    assert kept_short(hits) == 0
+    assert kept_short(replace(hits, support_points=3, mark_xy_m=xy)) == 3   # the rule before: 3 in a disc
+    face = _window_points(ObstacleWindow.around(snap, 0.8, 1.0, 0.6))
+    assert np.count_nonzero(np.abs(face[:, 0] - 1.0) < 0.03) >= 100    # the face's own points stay

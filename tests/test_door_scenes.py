@@ -34,7 +34,7 @@ def through(scene: DoorScene, result) -> bool:
     (DoorScene("two_rooms", 0.66, 10.0), "packets"),
     (DoorScene("two_rooms", 0.66, 27.0), "scan2d"),            # was refused by the planner (all_blacklisted)
     (DoorScene("two_rooms", 0.68, 45.0, 0.025), "scan2d"),     # stalled nose-in 14 recoveries: now a lead-in
-    (DoorScene("side_door", 0.68, 0.0), "scan2d"),             # was refused: the far jamb's outliers 5 cm inside
+    (DoorScene("side_door", 0.66, 45.0), "scan2d"),            # was refused: a jamb corner's short ranges
     (DoorScene("side_door", 0.70, 27.0), "scan2d"),            # was 2 failed goals and 7 recoveries, then refused
 ], ids=lambda v: v.name if isinstance(v, DoorScene) else v)
 def test_the_robot_drives_through_a_door_it_fits(tmp_path, scene, sensor):

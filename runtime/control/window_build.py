@@ -51,7 +51,7 @@ def _build_window(tri, cost_src, y0, x0, unknown_is_obstacle, res32, occ, cost, 
             if 0 <= ix < w and 0 <= iy < h:
                 cell[k] = iy * w + ix
         if support_points > 0:
-            _supported(tri, y0, x0, w, h, cell, hxy, hrev, hlast, support_m, support_points)
+            _supported(tri, y0, x0, w, h, cell, hxy, hmark, hrev, hlast, support_m, support_points)
         for k in range(n):
             c = cell[k]
             if c == -2:
@@ -95,10 +95,12 @@ def _build_window(tri, cost_src, y0, x0, unknown_is_obstacle, res32, occ, cost, 
 
 
 @numba.njit(cache=True, nogil=True)
-def _supported(tri, y0, x0, w, h, cell, hxy, hrev, hlast, support_m, support_points):  # pragma: no cover
+def _supported(tri, y0, x0, w, h, cell, hxy, hmark, hrev, hlast, support_m, support_points):  # pragma: no cover
     """The outlier test (hits.py, "Outliers"): a point passes with ``support_points`` points of other revolutions
-    within ``support_m``, or when it is held because its position went blind (an older last look: no later
-    revolution could have confirmed it; the wall corner beside the body, tests/test_collision_regressions.py).
+    in front of it along its own beam (at most ``support_m`` off the beam's line, and not farther from the sensor
+    than it), or when it is held because its position went blind (an older last look: no later revolution could
+    have confirmed it; the wall corner beside the body, tests/test_collision_regressions.py). The beam is the
+    point's measured-to-marked direction; where the two coincide (no hit offset) a disc of ``support_m`` is used.
     In a cell where some point passes, the others are dropped (``cell[k] = -1``: they still explain cells); in
     a cell where none passes and the grid holds it FREE, all are outliers (``cell[k] = -2``: they explain
     nothing); elsewhere (occupied, unknown, beyond the map) they all stay. Points are bucketed by window cell
@@ -118,34 +120,22 @@ def _supported(tri, y0, x0, w, h, cell, hxy, hrev, hlast, support_m, support_poi
         if cell[k] >= 0:
             order[fill[cell[k]]] = k
             fill[cell[k]] += 1
-    r2 = support_m * support_m
     ok = np.zeros(n, np.bool_)
     cell_ok = np.zeros(h * w, np.bool_)
-    for k in range(n):
-        c = cell[k]
-        if c < 0:
-            continue
-        found = support_points if (hlast[k] and hrev[k] < newest_rev) else 0
-        iy, ix = c // w, c % w
-        for ny in range(max(iy - 1, 0), min(iy + 2, h)):
-            if found >= support_points:
-                break
-            for nx in range(max(ix - 1, 0), min(ix + 2, w)):
-                if found >= support_points:
-                    break
-                nc = ny * w + nx
-                for q in range(count[nc], count[nc + 1]):
-                    j = order[q]
-                    if hrev[j] != hrev[k]:
-                        dx = hxy[j, 0] - hxy[k, 0]
-                        dy = hxy[j, 1] - hxy[k, 1]
-                        if dx * dx + dy * dy <= r2:
-                            found += 1
-                            if found >= support_points:
-                                break
-        if found >= support_points:
-            ok[k] = True
-            cell_ok[c] = True
+    for c in range(h * w):
+        # Newest revolution first (the stack is oldest first): once one passes, an older point of this cell is
+        # never used (the window keeps the newest revolution's points), so only its last looks are tested.
+        decided = -1
+        for q in range(count[c + 1] - 1, count[c] - 1, -1):
+            k = order[q]
+            if decided >= 0 and hrev[k] < decided and not hlast[k]:
+                continue
+            if (hlast[k] and hrev[k] < newest_rev) or _has_support(k, c, w, h, count, order, hxy, hmark, hrev,
+                                                                    support_m, support_points):
+                ok[k] = True
+                cell_ok[c] = True
+                if decided < 0:
+                    decided = hrev[k]
     gh, gw = tri.shape
     for k in range(n):
         c = cell[k]
@@ -157,6 +147,40 @@ def _supported(tri, y0, x0, w, h, cell, hxy, hrev, hlast, support_m, support_poi
             gy, gx = y0 + c // w, x0 + c % w
             if 0 <= gy < gh and 0 <= gx < gw and tri[gy, gx] == FREE:
                 cell[k] = -2
+
+
+@numba.njit(cache=True, nogil=True)
+def _has_support(k, c, w, h, count, order, hxy, hmark, hrev, support_m, support_points):  # pragma: no cover
+    """``_supported``'s test of point k (in window cell c): ``support_points`` points of other revolutions in front
+    of it along its beam within ``support_m`` of the beam's line (a disc of ``support_m`` without a beam)."""
+    ux = hmark[k, 0] - hxy[k, 0]
+    uy = hmark[k, 1] - hxy[k, 1]
+    norm = math.sqrt(ux * ux + uy * uy)
+    tube = norm > 1e-9
+    if tube:
+        ux /= norm
+        uy /= norm
+    r2 = support_m * support_m
+    found = 0
+    iy, ix = c // w, c % w
+    for ny in range(max(iy - 1, 0), min(iy + 2, h)):
+        for nx in range(max(ix - 1, 0), min(ix + 2, w)):
+            nc = ny * w + nx
+            for q in range(count[nc], count[nc + 1]):
+                j = order[q]
+                if hrev[j] == hrev[k]:
+                    continue
+                dx = hxy[j, 0] - hxy[k, 0]
+                dy = hxy[j, 1] - hxy[k, 1]
+                if tube:                # in front along the beam (nearer the sensor), within support_m of its line
+                    near = dx * ux + dy * uy <= 0.0 and abs(dx * uy - dy * ux) <= support_m
+                else:
+                    near = dx * dx + dy * dy <= r2
+                if near:
+                    found += 1
+                    if found >= support_points:
+                        return True
+    return False
 
 
 @numba.njit(cache=True, nogil=True)

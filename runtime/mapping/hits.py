@@ -24,9 +24,12 @@ Outliers: a range a few sigma short puts a point in front of its surface, and on
 head-on that is a point inside the opening: a side door's far jamb, seen from the corridor, measured 5 cm inside its
 face in the window's points, the side door 0.59 m, and the passage check refused a 0.66 m door. A surface is seen
 by every revolution, a range outlier once, so a point counts only where ``support_points`` points of other
-revolutions lie within ``support_m`` of it (the window's build, control/window_build.py: ``_supported``). Where no
-point of a cell passes, the cell keeps its newest revolution's points as before (an obstacle seen for the first
-time is not dropped), and a point held because its position went blind always counts.
+revolutions lie in front of it along its own beam (nearer the sensor, within ``support_m`` of the beam's line; the
+window's build, control/window_build.py: ``_supported``). A point on the face has about half the revolutions there,
+a short one only the rarer, shorter ones. (A disc of ``support_m``, the first rule, let the face's own noise tail
+support a point 3 cm short where revolutions crowd, at a jamb seen for 2 s from 0.4 m: the door still measured
+0.59 m.) Where no point of a cell passes, the cell keeps its newest revolution's points as before (an obstacle seen
+for the first time is not dropped), and a point held because its position went blind always counts.
 
 Noise: with ``median_beams`` = 3 a hit's range is the median of its own and its two azimuth neighbours' when all
 three are hits within ``median_window_m`` of each other (one surface): exact on a straight wall, about two thirds
@@ -49,7 +52,7 @@ class HitMemoryConfig:
     median_beams: int = 3               # 1 = raw ranges; 3 = median of each hit and its azimuth neighbours
     median_window_m: float = 0.05       # ... only when the three ranges lie within this of each other
     support_m: float = 0.015            # a point counts where ``support_points`` points of other revolutions lie
-    support_points: int = 3             # this near it (a range outlier is not the wall); 0 = every point counts
+    support_points: int = 5             # in front of it along its beam, this near its line; 0 = every point counts
 
     def __post_init__(self) -> None:
         if self.memory_revolutions < 0:
