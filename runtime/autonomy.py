@@ -30,7 +30,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .config import positive
-from .control.controller import DwaController
+from .control.controller import DwaController, DwaDebug
+from .control.entry import APPROACH, DoorEntry, EntryConfig
 from .control.local_path import resample
 from .control.passage import Barrier, PassageConfig, check_path, disc_radius_m, passes_near
 from .control.recovery import Recovery, RecoveryConfig
@@ -57,6 +58,7 @@ class AutonomyConfig:
     max_decisions_per_update: int = 4  # failed goals are re-decided at once, but only this often per scan
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     passage: PassageConfig = field(default_factory=PassageConfig)
+    entry: EntryConfig = field(default_factory=EntryConfig)
 
     def __post_init__(self) -> None:
         for name in ("recheck_period_s", "replan_period_s", "goal_tolerance_m", "progress_timeout_s",
@@ -111,6 +113,8 @@ class Autonomy:
         self.refused_gaps: list[Barrier] = []    # barriers that failed a goal (control/passage.py)
         self._barrier_seen = 0                   # replans in a row that saw one on the current goal's path
         self._passage_radius_m = disc_radius_m(controller.robot, config.passage)
+        self.entry = DoorEntry(config.entry)     # stop and turn onto a tight opening's axis (control/entry.py)
+        self._entry_phase = ""
 
     # ------------------------------------------------------------------ inputs
     def add_pose(self, pose: Pose2D) -> None:
@@ -161,7 +165,7 @@ class Autonomy:
             self._plan(now)                      # the motion is over: replan from where it got to
         if self.goal is None or self.path is None:
             return zero
-        command, debug = self.controller.step(self.snapshot, pose, velocity, self.path, now)
+        command, debug = self._drive(pose, velocity, now)
         if debug.status == "goal_reached" or self._within_goal(pose):
             self._finish_goal("reached", now)
             return zero
@@ -174,6 +178,28 @@ class Autonomy:
         self._blocked_cycles = 0
         self._check_progress(pose, now)
         return command
+
+    def _drive(self, pose: Pose2D, velocity: tuple[float, float], now: float):
+        """The controller's cycle on the path, or the door entry's part of it (control/entry.py): the approach's
+        end is not the goal's, and a turn onto the axis that is blocked gives the entry up."""
+        for _ in range(3):
+            step = self.entry.step(self.path, pose, now, self.snapshot)
+            if step.phase != self._entry_phase:
+                self._entry_phase = step.phase
+                self.controller.reset()      # a new motion: the turn onto the axis is no oscillation
+            if step.turn_to_yaw_rad is not None:
+                command = self.controller.rotate_in_place(self.snapshot, pose, velocity, step.turn_to_yaw_rad, now)
+                if command is not None:
+                    self._stall_since = now      # the turn is the progress (no stall recovery mid-turn)
+                    return command, DwaDebug(stamp_s=now, status="ok")
+                self.entry.give_up()
+                continue
+            command, debug = self.controller.step(self.snapshot, pose, velocity, step.path, now,
+                                                  tolerance_m=step.tolerance_m)
+            if not (debug.status == "goal_reached" and step.phase == APPROACH):
+                break
+            self.entry.arrived()
+        return command, debug
 
     def _recover(self, now: float, why: str, give_up: str = "goal_blocked") -> None:
         """Boxed in or stalled: start a recovery motion, or fail the goal (event ``give_up``) once

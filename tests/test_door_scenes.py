@@ -44,6 +44,25 @@ def test_the_robot_drives_through_a_door_it_fits(tmp_path, scene, sensor):
     assert result.curve[-1][1] >= 0.95, result.curve[-1]
 
 
+@pytest.mark.parametrize("scene,sensor", [
+    (DoorScene("side_door", 0.66, 0.0), "scan2d"),
+    (DoorScene("side_door", 0.66, 10.0, 0.025), "scan2d"),
+    (DoorScene("side_door", 0.66, 10.0), "packets"),
+], ids=lambda v: v.name if isinstance(v, DoorScene) else v)
+def test_off_a_corridor_the_robot_stops_on_the_door_axis_and_turns_before_it_drives_in(tmp_path, scene, sensor):
+    """A 0.66 m door in a 1.0 m corridor's side wall. Without the door entry (control/entry.py) DWA began the
+    90-degree turn 0.4 m before the door's axis and arrived 25 degrees askew, nose-in at a jamb: through after
+    105 s and 12 recoveries at 0 degrees, never at 10 degrees / 2.5 cm (4 failed goals, 10 recoveries), after 73 s
+    and 6 recoveries with ``packets``. Now the robot stops on the axis, turns in place and drives straight in:
+    through within 45 s (13, 27 and 28 s when this was written), at most two recoveries."""
+    result = drive(scene, tmp_path, sensor, max_sim_s=50.0)
+    assert result.collisions == 0
+    times = [t for t, x, y in result.trajectory[:, :3] if scene.far_side(x, y)]
+    assert times and times[0] <= 45.0, (result.termination, result.runtime.autonomy.recoveries)
+    assert result.runtime.autonomy.recoveries <= 2
+    assert result.runtime.autonomy.entry.entries_done >= 1
+
+
 @pytest.mark.parametrize("layout", ["two_rooms", "side_door"])
 @pytest.mark.parametrize("width_m", [0.60, 0.67, 0.80])
 def test_the_door_is_exactly_as_wide_as_asked_in_the_truth(tmp_path, layout, width_m):

@@ -344,3 +344,41 @@ def test_no_lead_in_on_the_axis_and_every_lead_in_is_clear():
             if (y0, x0) not in old or (y1, x1) not in old:         # a lead-in's segment (the search's own
                 assert kernels.segment_clear(s2.lethal, s2.cost, lut, y0, x0, y1, x1, np.inf)   # may squeeze)
     assert added > 10                          # most scenes did get a lead-in
+
+
+def _side_door_scene() -> MapSnapshot:
+    """A 1.0 m corridor (y in [1.0, 2.0), centre line y = 1.5) with a 0.65 m door in its upper wall (x in
+    [2.5, 3.15), wall y in [2.0, 2.15)) into a room above."""
+    tri = np.full((100, 100), OCCUPIED, np.uint8)
+    tri[20:40, 2:98] = FREE
+    tri[40:43, 50:63] = FREE
+    tri[43:98, 30:90] = FREE
+    return make_snapshot(tri)
+
+
+def test_a_side_door_s_entry_lies_where_the_robot_may_turn_in_place_facing_along_the_door():
+    """The door entry (control/entry.py) stops the robot where the path names it: on the door's axis, near the
+    corridor's centre line, where the circumscribed circle (+ 2 cm padding) clears every wall -- not 10-15 cm
+    towards the door, where the lead length from the tight run's first cell used to put it and where the robot
+    cannot turn -- and facing into the door."""
+    from runtime.robot import RobotGeometry
+    snap = _side_door_scene()
+    config = PlannerConfig(prune_keep_cost=130)    # the door's middle costs 142 here: tight (a mapped 0.66 m
+    walls = np.argwhere(snap.tri == OCCUPIED)     # door's cells are noisier, and cost more)
+    for start in ((0.6, 1.5), (0.6, 1.42), (1.2, 1.58), (0.4, 1.3)):
+        path = plan(snap, start, (2.825, 3.5), config)
+        entries = path.extra["entries"]
+        assert len(entries) == 1, entries
+        x, y, yaw = entries[0]
+        assert abs(y - 1.5) <= 0.1 and abs(x - 2.825) <= 0.03, entries
+        assert abs(yaw - math.pi / 2) <= 0.05
+        gap_x = np.maximum(np.abs(x - (walls[:, 1] + 0.5) * RES) - RES / 2, 0.0)   # to the cells' edges
+        gap_y = np.maximum(np.abs(y - (walls[:, 0] + 0.5) * RES) - RES / 2, 0.0)
+        assert np.hypot(gap_x, gap_y).min() >= RobotGeometry().circumscribed_radius_m + 0.02, entries
+        xy = path.xy_m
+        assert np.hypot(xy[:, 0] - x, xy[:, 1] - y).min() < 1e-9      # the lead-in point is the entry: on the path
+
+
+def test_no_entry_where_the_path_meets_no_tight_opening():
+    tri = np.full((60, 60), FREE, np.uint8)
+    assert plan(make_snapshot(tri), (0.5, 0.5), (2.5, 2.5)).extra["entries"] == ()

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..mapping.snapshot import MapSnapshot
+from ..frames import wrap_angle
 from ..messages import Goal, MotionState, Path, Pose2D, VelocityCommand
 from ..robot import RobotGeometry
 from .config import ControllerConfig
@@ -136,14 +137,16 @@ class DwaController:
                 critic.reset()
 
     def step(self, snapshot: MapSnapshot, pose: Pose2D, velocity: tuple[float, float] | MotionState,
-             path: Path | None, now: float) -> tuple[VelocityCommand, DwaDebug]:
+             path: Path | None, now: float, *, tolerance_m: float | None = None) -> tuple[VelocityCommand, DwaDebug]:
+        """``tolerance_m``: the path's end counts as reached this close (default ``goal_tolerance_m``; the door
+        entry's approach ends closer, control/entry.py)."""
         if isinstance(velocity, MotionState):
             velocity = (velocity.v_mps, velocity.omega_radps)
         v0, w0 = float(velocity[0]), float(velocity[1])
         zero = VelocityCommand(stamp_s=now, v_mps=0.0, omega_radps=0.0)
         if path is None or len(path.xy_m) == 0:
             return zero, DwaDebug(stamp_s=now, status="no_path")
-        if goal_reached(pose, path, self.config.goal_tolerance_m):
+        if goal_reached(pose, path, self.config.goal_tolerance_m if tolerance_m is None else tolerance_m):
             self._observe(0.0, 0.0, pose, now)
             return zero, DwaDebug(stamp_s=now, status="goal_reached")
 
@@ -181,6 +184,28 @@ class DwaController:
         cmd = VelocityCommand(stamp_s=now, v_mps=cv, omega_radps=cw)
         return cmd, DwaDebug(status="ok", chosen=best, chosen_xy_m=xy, chosen_yaw_rad=rollouts.yaw_rad[best].copy(),
                              **common)
+
+    def rotate_in_place(self, snapshot: MapSnapshot, pose: Pose2D, velocity: tuple[float, float] | MotionState,
+                        yaw_rad: float, now: float) -> VelocityCommand | None:
+        """One period of a turn in place onto ``yaw_rad``, or None where the circumscribed circle (+ the nominal
+        padding) is not clear. Not DWA: its targets are held for the whole horizon, so the last tenth of a
+        radian costs an overshoot at every sampled omega and the turn stalls short; here omega follows the
+        braking curve sqrt(alpha |error|) (half the braking the limits allow, for the base's lag) and ramps at the
+        limits; v brakes to 0."""
+        if isinstance(velocity, MotionState):
+            velocity = (velocity.v_mps, velocity.omega_radps)
+        v0, w0 = float(velocity[0]), float(velocity[1])
+        res = snapshot.geometry.resolution_m
+        obstacles = self._obstacles(snapshot, pose, self.rotation_radius_m + 2 * res)
+        if not obstacles.circle_clear(pose.x_m, pose.y_m, self.rotation_radius_m):
+            return None
+        r, dt = self.robot, self.config.control_period_s
+        error = wrap_angle(yaw_rad - pose.yaw_rad)
+        wanted = math.copysign(min(r.max_omega_radps, math.sqrt(r.max_alpha_radps2 * abs(error))), error)
+        w = min(max(wanted, w0 - r.max_alpha_radps2 * dt), w0 + r.max_alpha_radps2 * dt)
+        v = math.copysign(max(0.0, abs(v0) - r.max_decel_mps2 * dt), v0)
+        self._observe(v, w, pose, now)
+        return VelocityCommand(stamp_s=now, v_mps=v, omega_radps=w)
 
     def _evaluate(self, snapshot: MapSnapshot, pose: Pose2D, velocity: tuple[float, float], path: Path,
                   rollouts: Rollouts, obstacles: ObstacleWindow, pad: float | None, now: float):

@@ -24,7 +24,7 @@ from ..messages import Path
 from . import kernels
 from .config import PlannerConfig
 from .failures import GoalOccupied, NoPathFound, PlannerTimedOut, StartOccupied
-from .lead_in import add_lead_ins
+from .lead_in import lead_ins_and_entries
 
 # Tie-break: inflate the heuristic by one part in a million so that, among equal-f nodes, the one nearer the goal
 # is expanded first (far fewer expansions in open space); paths stay within 1e-6 of optimal.
@@ -176,10 +176,16 @@ class AStarPlanner:
         kept = (kernels.prune(path_cells, lethal, cost, lut, config.prune_keep_cost) if config.prune
                 else np.arange(len(path_cells)))
         vertices = path_cells[kept]
+        entries: list = []
         if config.prune:
             tight = cost[vertices[:, 0], vertices[:, 1]] >= config.prune_keep_cost
-            vertices = add_lead_ins(vertices, tight, lethal, cost, lut, config.lead_in_m, geo.resolution_m)
-        return _to_path(snapshot, vertices, len(path_cells), start_xy, goal_xy, search, s_cell != search_start)
+            vertices, entries = lead_ins_and_entries(vertices, tight, lethal, cost, lut, config.lead_in_m,
+                                                     geo.resolution_m)
+        path = _to_path(snapshot, vertices, len(path_cells), start_xy, goal_xy, search, s_cell != search_start)
+        path.extra["entries"] = tuple(
+            (geo.origin_x_m + (p[1] + 0.5) * geo.resolution_m, geo.origin_y_m + (p[0] + 0.5) * geo.resolution_m,
+             math.atan2(a[0], a[1])) for p, a in entries)
+        return path
 
     def _run_bounded(self, search: _Search, expired: Callable[[], bool] | None, cells: dict) -> None:
         config = self.config

@@ -15,11 +15,12 @@ degrees to the grid read 16. A lead-in is added only where the path's own stretc
 opening is shorter than 0.9 of the lead, only where both new segments are clear in the planner's own
 line-of-sight sense (``kernels.segment_clear``: no lethal or unknown cell), and never behind the vertex before it
 (no backtracking).
-Of the lengths from ``lead_m`` down to half of it, the longest whose point lies off the cost ramp (farther than
-the circumscribed radius from every wall, where the robot may turn in place) is taken, else the one with the
-lowest cost: a side door off a 1.0 m corridor gets its lead point on the corridor's centre line, where the robot
-can turn the 90 degrees in place, not 8 cm past it, where it cannot. With no clear length the path is left as
-it was.
+Of the lengths from half of ``lead_m`` to 1.5 times it, a cell apart, the one whose point has the lowest cost,
+then the largest clearance from lethal cells up to ``CLEARANCE_CAP_CELLS`` (where the robot may turn in place),
+is taken, the nearest ``lead_m`` among equals: a side
+door off a 1.0 m corridor gets its lead point within a cell or two of the corridor's centre line, where the robot
+can turn the 90 degrees in place, not 12 cm past it, where it cannot (nor, from one replan to the next, on either
+side of it as the tight run's first cell moves). With no clear length the path is left as it was.
 """
 from __future__ import annotations
 
@@ -30,7 +31,10 @@ import numpy as np
 from . import kernels
 
 WALL_RADIUS_M = 0.8         # the walls within this of an opening give its axis (``opening_axis``)
-LEAD_FRACTIONS = (1.0, 0.85, 0.7, 0.5)   # lead lengths tried, times lead_m: the longest off the cost ramp wins
+LEAD_RANGE = (0.5, 1.5)     # lead lengths tried, times lead_m, a cell apart: the cheapest wins, then the one
+                            # farthest from lethal cells, then the nearest lead_m
+CLEARANCE_CAP_CELLS = 4.0   # ... farther than this (0.2 m at 5 cm: ~0.5 m from a wall, where the robot may
+                            # turn in place) counts the same: a longer lead is a longer path
 
 
 def principal_direction(cells: np.ndarray) -> np.ndarray:
@@ -83,6 +87,21 @@ def opening_axis(lethal: np.ndarray, cells: np.ndarray, radius_cells: float) -> 
     return axis if float(axis @ rough) >= 0 else -axis
 
 
+def _lethal_near(lethal: np.ndarray, centre: np.ndarray, radius_cells: float) -> np.ndarray:
+    """(n, 2) float cell coordinates of the lethal cells within a square of ``radius_cells`` around ``centre``."""
+    r = int(math.ceil(radius_cells))
+    y0, x0 = max(int(centre[0]) - r, 0), max(int(centre[1]) - r, 0)
+    iy, ix = np.nonzero(lethal[y0:int(centre[0]) + r + 1, x0:int(centre[1]) + r + 1])
+    return np.column_stack((iy + y0, ix + x0)).astype(np.float64)
+
+
+def _clearance(cells: np.ndarray, p: np.ndarray, cap_cells: float) -> float:
+    """Distance (cells) from ``p`` to the nearest of ``cells``, at most ``cap_cells``."""
+    if len(cells) == 0:
+        return cap_cells
+    return min(cap_cells, float(np.sqrt(((cells - p) ** 2).sum(axis=1).min())))
+
+
 def _clear(lethal, cost, lut, a: np.ndarray, b: np.ndarray, max_mult: float) -> bool:
     ia, ib = np.rint(a).astype(np.int64), np.rint(b).astype(np.int64)
     return bool(kernels.segment_clear(lethal, cost, lut, ia[0], ia[1], ib[0], ib[1], max_mult))
@@ -116,9 +135,9 @@ def _lead(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, lead_cell
         return None                                     # already straight for long enough
     h, w = lethal.shape
     e = vertices[end]
-    best: tuple[int, int, int, np.ndarray] | None = None     # (cost byte, lo, hi, point)
-    for frac in LEAD_FRACTIONS:
-        length = lead_cells * frac
+    near_lethal = _lethal_near(lethal, e, LEAD_RANGE[1] * lead_cells + CLEARANCE_CAP_CELLS + 2)
+    best: tuple[tuple, int, int, np.ndarray] | None = None     # ((cost, -clearance, |length - lead|), lo, hi, p)
+    for length in np.arange(LEAD_RANGE[0] * lead_cells, LEAD_RANGE[1] * lead_cells + 1e-9, 1.0):
         p = e + axis * length
         if not (0 <= p[0] <= h - 1 and 0 <= p[1] <= w - 1):
             continue
@@ -129,11 +148,10 @@ def _lead(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, lead_cell
             continue                                    # the robot (or the goal) is nearer than that: no room
         if _clear(lethal, cost, lut, e, p, max_mult) and _clear(lethal, cost, lut, p, vertices[a], max_mult):
             lo, hi = (a + 1, end) if step < 0 else (end + 1, a)
-            c = int(cost[int(round(p[0])), int(round(p[1]))])
-            if best is None or c < best[0]:
-                best = (c, lo, hi, p)
-            if c == 0:
-                break                                   # off the ramp: the robot may turn in place there
+            clearance = _clearance(near_lethal, p, CLEARANCE_CAP_CELLS)
+            rank = (int(cost[int(round(p[0])), int(round(p[1]))]), -clearance, abs(length - lead_cells))
+            if best is None or rank < best[0]:
+                best = (rank, lo, hi, p)
     return None if best is None else best[1:]
 
 
@@ -142,28 +160,40 @@ def add_lead_ins(vertices: np.ndarray, tight: np.ndarray, lethal: np.ndarray, co
     """The path's vertex cells (n, 2: iy, ix) as float cell coordinates, with a lead-in / lead-out point at each
     tight run (see the module's docstring). ``tight`` flags the vertices in a tight cell; ``lut`` is the
     planner's cost multipliers."""
+    return lead_ins_and_entries(vertices, tight, lethal, cost, lut, lead_m, resolution_m, axis_cells)[0]
+
+
+def lead_ins_and_entries(vertices: np.ndarray, tight: np.ndarray, lethal: np.ndarray, cost: np.ndarray,
+                         lut: np.ndarray, lead_m: float, resolution_m: float, axis_cells: int = 6
+                         ) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+    """``add_lead_ins``'s vertices, and the entries: per tight run, (point, axis) in cell coordinates, the point
+    ``lead_m`` out before the opening on its axis (the lead-in point where one was added) and the axis pointing
+    into the opening. The controller stops there and turns onto the axis before it drives in
+    (control/entry.py)."""
     out = vertices.astype(np.float64)
     runs = [r for r in _tight_runs(tight) if r[1] - r[0] >= 2]
     if lead_m <= 0 or len(vertices) < 3 or not runs:
-        return out
+        return out, []
     radius = WALL_RADIUS_M / resolution_m
     max_mult = float(lut[np.isfinite(lut)].max())
     lead_cells = lead_m / resolution_m
     edits: list[tuple[int, int, np.ndarray]] = []
+    entries: list[tuple[np.ndarray, np.ndarray]] = []
     for first, last in runs:
         run = out[first:last + 1]
         back = -opening_axis(lethal, run[:axis_cells], radius)
         on = opening_axis(lethal, run[-axis_cells:], radius)
-        for edit in (_lead(out, first, -1, back, lead_cells, lethal, cost, lut, max_mult),
-                     _lead(out, last, +1, on, lead_cells, lethal, cost, lut, max_mult)):
+        lead_in = _lead(out, first, -1, back, lead_cells, lethal, cost, lut, max_mult)
+        entries.append((lead_in[2] if lead_in is not None else out[first] + back * lead_cells, -back))
+        for edit in (lead_in, _lead(out, last, +1, on, lead_cells, lethal, cost, lut, max_mult)):
             if edit is not None and (not edits or edit[0] >= edits[-1][1]):
                 edits.append(edit)
     if not edits:
-        return out
+        return out, entries
     parts, i = [], 0
     for lo, hi, p in edits:
         parts.extend(out[i:lo])
         parts.append(p)
         i = hi
     parts.extend(out[i:])
-    return np.asarray(parts, dtype=np.float64)
+    return np.asarray(parts, dtype=np.float64), entries
