@@ -193,6 +193,8 @@ class Autonomy:
                     self._stall_since = now      # the turn is the progress (no stall recovery mid-turn)
                     return command, DwaDebug(stamp_s=now, status="ok")
                 self.entry.give_up()
+                self._event(now, "entry_turn_blocked", "the turn onto the door's axis is not clear here: driving the "
+                            "path as it is", Severity.INFO)
                 continue
             command, debug = self.controller.step(self.snapshot, pose, velocity, step.path, now,
                                                   tolerance_m=step.tolerance_m)

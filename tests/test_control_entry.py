@@ -122,3 +122,14 @@ def test_the_entry_point_is_centred_between_the_jambs():
     open_room = np.full((100, 100), FREE, np.uint8)                          # nothing either side: unchanged
     snap2 = snapshot_from_tri(open_room, GridGeometry(0.05, 0.0, 0.0, 100, 100), (1.0, 1.5), 0.0)
     assert centre_on_opening(snap2, (2.785, 1.5, math.pi / 2)) == (2.785, 1.5, math.pi / 2)
+
+
+def test_a_path_that_no_longer_goes_through_the_door_forgets_its_entry_without_finishing_it():
+    """The explorer re-chooses its goal about every second; a goal elsewhere and then the door's again must stop
+    the robot at the door again."""
+    entry = DoorEntry()
+    assert entry.step(side_door_path(), Pose2D(0.0, 2.0, 0.0, 0.0), now=0.0).phase == APPROACH
+    elsewhere = Path(stamp_s=1.0, xy_m=np.array([[2.0, 0.0], [2.0, -3.0]]), extra={"entries": ()})
+    assert entry.step(elsewhere, Pose2D(1.0, 2.0, 0.0, 0.0), now=1.0).phase == ""
+    assert entry.step(side_door_path(), Pose2D(2.0, 2.0, 0.0, 0.0), now=2.0).phase == APPROACH
+    assert entry.entries_done == 0

@@ -146,10 +146,13 @@ class DoorEntry:
             same = [e for e in entries if math.hypot(e[0] - self._active[0], e[1] - self._active[1]) < c.same_m]
             if not same and _distance_to(path, self._active) <= c.on_path_m:
                 same = [self._active]           # the new path runs through it still, though it names another
-            if same and now - self._since <= c.max_s and not self._passed(self._active, pose):
+            if not same:
+                self._active, self._phase = None, APPROACH     # the path goes elsewhere now: not done, forgotten
+            elif now - self._since <= c.max_s and not self._passed(self._active, pose):
                 return self._active             # where it was first named: a replan's moves a cell or two
                                                 # (the lead length ties), and a moving target is never reached
-            self._finish()
+            else:
+                self._finish()
         for e in entries:
             if self._is_finished(e) or self._passed(e, pose):
                 continue
