@@ -110,3 +110,21 @@ def test_observable_fraction_counts_exactly_the_doors_of_the_passable_width(tmp_
             assert old_rule[truth.cell_of(*probe)]
             assert observable_fraction(truth, clearance, 4.0) < 0.9
     assert far == {0.64: False, 0.66: True}
+
+
+@pytest.mark.parametrize("cells,open_", [(13, False), (14, True)])
+def test_on_a_5_cm_map_a_065_m_corridor_is_closed_to_the_ceiling_and_a_070_m_one_open(cells, open_):
+    """dm_train_110_c12 has a room behind a 13-cell (0.65 m) corridor: measured between cell centres its middle
+    cell was 0.35 m from the walls, so observable_fraction counted the room (0.999) though the robot is built for
+    0.66 m, and frontier and nearest "missed" 95 % there. On half cells the clearance is the half width itself."""
+    from drivers.sim.harness.observable import passable_clearance_m, reachable_centres
+    from runtime.mapping.mapio import MapFile
+    from runtime.robot import RobotGeometry
+    tri = np.zeros((60, 80), np.uint8)                  # OCCUPIED
+    tri[5:25, 5:75] = FREE                              # the start room (1.0 x 3.5 m)
+    tri[25:40, 30:30 + cells] = FREE                    # the corridor up, `cells` wide
+    tri[40:55, 20:60] = FREE                            # the room behind it
+    truth = MapFile(tri, 0.05, (0.0, 0.0, 0.0), (1.0, 2.275, 0.0), None, None)
+    reach = reachable_centres(truth, passable_clearance_m(RobotGeometry(), 0.02))
+    assert reach[truth.cell_of(1.0, 2.275)]
+    assert bool(reach[47, 40]) is open_

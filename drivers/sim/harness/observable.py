@@ -1,7 +1,7 @@
 """The best coverage any explorer can reach on a map: ``observable_fraction``.
 
 A free cell is observable when some pose the robot can reach from the start sees it within the sensor's range.
-Reachable centres are truth-free cells at least ``passable_clearance_m`` from any wall (half of
+Reachable centres are truth-free cells at least ``passable_clearance_m`` from any wall's edge (half of
 ``RobotGeometry.passable_width_m``, the one value that also sets the planner's lethal radius: the benchmark's
 ceiling counts exactly the openings the robot is built for), 8-connected to the start; they are sampled on a ``sample_m`` lattice and from
 each sample ``n_rays`` rays are walked (numba) up to the first wall or ``max_range_m``. The sensor's mount offset
@@ -18,12 +18,12 @@ import numpy as np
 from runtime.mapping.mapio import FREE, MapFile
 from runtime.robot import RobotGeometry
 
+UPSAMPLE = 2     # reachable_centres measures clearance on half cells (why: its docstring)
+
 
 def passable_clearance_m(robot: RobotGeometry, inflation_margin_m: float) -> float:
     """The ``clearance_m`` of ``reachable_centres`` for this robot: half its ``passable_width_m`` (inscribed +
-    margin where that is 0). Measured between cell centres, as the distance transform does: a cell centre that
-    far from a wall cell's centre is within half a cell of where a disc of the passable width runs, so an
-    opening exactly ``passable_width_m`` wide to the occupied cells' edges counts as open."""
+    margin where that is 0), the radius of the widest disc that passes, to the occupied cells' edges."""
     if robot.passable_width_m > 0:
         return 0.5 * robot.passable_width_m
     return robot.inscribed_radius_m + inflation_margin_m
@@ -53,20 +53,34 @@ def _mark(free, visible, sy, sx, n_rays, max_cells):  # pragma: no cover - compi
 
 
 def reachable_centres(truth: MapFile, clearance_m: float) -> np.ndarray:
-    """bool (H, W), image rows: cells the robot's centre can reach from the start keeping ``clearance_m``."""
-    free = (truth.tri == FREE).astype(np.uint8)
-    dist_m = cv2.distanceTransform(free, cv2.DIST_L2, 5) * truth.resolution_m
-    ok = (dist_m >= clearance_m - 1e-6).astype(np.uint8)     # 33 cells x 0.01 m in float32 is 0.32999998
+    """bool (H, W), image rows: cells the robot's centre can reach from the start keeping ``clearance_m`` to the
+    occupied cells' edges (a cell counts where any of its half cells does).
+
+    Measured on a lattice of half cells (``UPSAMPLE``): there the distance from a half cell's centre to the nearest
+    occupied half cell's centre is exactly the half width, to the edges, of an opening along the grid (W cells:
+    the middle half cell is W half cells from the nearer wall's). On the map's own cells it is half a cell more
+    for an odd W: a 0.65 m corridor of a 5 cm map (13 cells) measured 0.35 m, so the benchmark's ceiling counted
+    the room behind it, which the robot is not built for (``passable_width_m`` 0.66)."""
+    free = np.repeat(np.repeat((truth.tri == FREE).astype(np.uint8), UPSAMPLE, axis=0), UPSAMPLE, axis=1)
+    dist_m = cv2.distanceTransform(free, cv2.DIST_L2, 5) * (truth.resolution_m / UPSAMPLE)
+    ok = (dist_m >= clearance_m - 1e-6).astype(np.uint8)     # 66 half cells x 0.005 m in float32 is 0.32999998
     _, labels = cv2.connectedComponents(ok, connectivity=8)
     row, col = truth.cell_of(*truth.start[:2])
-    if not ok[row, col]:
+    block = ok[row * UPSAMPLE:(row + 1) * UPSAMPLE, col * UPSAMPLE:(col + 1) * UPSAMPLE]
+    if block.any():
+        dy, dx = np.argwhere(block)[0]
+        row, col = row * UPSAMPLE + int(dy), col * UPSAMPLE + int(dx)
+    else:
         # the start itself is tighter than the planner likes: take the component of the nearest passable cell
         ys, xs = np.nonzero(ok)
         if len(ys) == 0:
-            return np.zeros_like(ok, dtype=bool)
-        k = int(np.argmin((ys - row) ** 2 + (xs - col) ** 2))
+            return np.zeros(truth.tri.shape, dtype=bool)
+        cy, cx = (row + 0.5) * UPSAMPLE - 0.5, (col + 0.5) * UPSAMPLE - 0.5
+        k = int(np.argmin((ys - cy) ** 2 + (xs - cx) ** 2))
         row, col = int(ys[k]), int(xs[k])
-    return labels == labels[row, col]
+    fine = labels == labels[row, col]
+    h, w = truth.tri.shape
+    return fine.reshape(h, UPSAMPLE, w, UPSAMPLE).any(axis=(1, 3))
 
 
 def observable_mask(truth: MapFile, clearance_m: float, max_range_m: float, sample_m: float = 0.2,
