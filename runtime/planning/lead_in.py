@@ -17,10 +17,12 @@ line-of-sight sense (``kernels.segment_clear``: no lethal or unknown cell), and 
 (no backtracking).
 Of the lengths from half of ``lead_m`` to 1.5 times it, a cell apart, the one whose point has the lowest cost,
 then the largest clearance from lethal cells up to ``CLEARANCE_CAP_CELLS`` (where the robot may turn in place),
-is taken, the nearest ``lead_m`` among equals: a side
-door off a 1.0 m corridor gets its lead point within a cell or two of the corridor's centre line, where the robot
-can turn the 90 degrees in place, not 12 cm past it, where it cannot (nor, from one replan to the next, on either
-side of it as the tight run's first cell moves). With no clear length the path is left as it was.
+is taken, the nearest ``lead_m`` among equals: a side door off a 1.0 m corridor gets its lead point within a cell
+or two of the corridor's centre line, where the robot can turn the 90 degrees in place, not 12 cm past it, where
+it cannot (nor, from one replan to the next, on either side of it as the tight run's first cell moves). With no
+clear length the path is left as it was. Each tight run's entry (``lead_ins_and_entries``: that point, or the
+point ``lead_m`` out on the axis where the path is on it already, and the axis) is where the controller stops and
+turns before it drives in (control/entry.py).
 """
 from __future__ import annotations
 
