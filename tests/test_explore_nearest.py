@@ -71,3 +71,19 @@ def test_the_goal_is_a_reachable_cell_near_the_regions_centroid():
     iy, ix = snap.geometry.cell_of(goal.x_m, goal.y_m)
     assert snap.tri[iy, ix] == FREE and not snap.lethal[iy, ix] and np.isfinite(snap.reach_m[iy, ix])
     assert abs(goal.y_m - 1.5) < 0.1                           # the corridor's end is symmetric about y = 1.5
+
+
+def test_a_ring_of_frontier_round_the_robot_is_gone_to_not_reached_where_the_robot_stands():
+    """In a hall wider than the sensor's range the known disc's frontier is one ring whose centroid is the robot
+    itself: the centroid goal was reached at once, marked visited, and the run ended all_blacklisted at 9 %
+    coverage (he_84537130, 3.9 m travelled). The goal must lie on the ring."""
+    res = 0.05
+    n = 200
+    yy, xx = np.mgrid[0:n, 0:n]
+    tri = np.full((n, n), UNKNOWN, np.uint8)
+    tri[(yy - 100) ** 2 + (xx - 100) ** 2 <= 60 ** 2] = FREE       # a known disc of 3 m round the robot
+    robot = (100.5 * res, 100.5 * res)
+    e = NearestExplorer()
+    goal = e.step(snapshot(tri, robot, res), 0.0, 0.0)
+    assert isinstance(goal, Goal)
+    assert np.hypot(goal.x_m - robot[0], goal.y_m - robot[1]) > 2.0

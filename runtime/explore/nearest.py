@@ -8,8 +8,11 @@
   that sees them within the goal adapter's radius; the nearest region wins, regions with no such cell are
   inaccessible.
 - Goal: the region's centroid through the shared goal adapter; if the adapter rejects it (a curved frontier's
-  centroid can lie far from any reachable cell), the reachable cell nearest the region's cell nearest its
-  centroid, or failing that the region's nearest reachable cell.
+  centroid can lie far from any reachable cell), or it lies farther than the adapter's snap radius from every
+  cell of the region (the ring of frontier round a robot in a hall wider than the sensor's range has its
+  centroid at the robot: the goal was reached at once, marked visited, and the run ended ``all_blacklisted`` at
+  9 % coverage on a HouseExpo map), the reachable cell nearest the region's cell nearest its centroid, or failing
+  that the region's nearest reachable cell.
 - Replanning happens on arrival or failure only (``replan_period_s`` = 0), as in the original, where the robot
   senses and detects frontiers again after reaching each one. A reached goal marks its surroundings visited
   ("unvisited frontier"), a failed one inaccessible; both exclude regions whose goal falls within their radius.
@@ -117,7 +120,9 @@ class NearestExplorer:
         for r in order:
             if skipped[r]:
                 continue
-            xy = self._adapter.snap(snapshot, *centroid[r])
+            near_xy = snapshot.geometry.xy_of(int(cells[near_cell[r], 0]), int(cells[near_cell[r], 1]))
+            on_region = math.dist(near_xy, centroid[r]) <= self.config.adapter.snap_radius_m
+            xy = self._adapter.snap(snapshot, *centroid[r]) if on_region else None
             if xy is None:
                 c = snapped[near_cell[r]] if snapped[near_cell[r], 0] >= 0 else snapped[shortest[r]]
                 xy = snapshot.geometry.xy_of(int(c[0]), int(c[1]))
