@@ -32,7 +32,7 @@ import numpy as np
 from .config import positive
 from .control.controller import DwaController, DwaDebug
 from .control.entry import APPROACH, DoorEntry, EntryConfig
-from .control.local_path import resample
+from .control.local_path import nearest_on_polyline, resample
 from .control.passage import Barrier, PassageConfig, check_path, disc_radius_m, passes_near
 from .control.recovery import Recovery, RecoveryConfig
 from .explore.base import Explorer
@@ -390,14 +390,9 @@ class Autonomy:
         if self.path is None or len(self.path.xy_m) < 2:
             return 0.0 if self.goal is None else math.hypot(self.goal.x_m - pose.x_m, self.goal.y_m - pose.y_m)
         xy = np.asarray(self.path.xy_m, dtype=np.float64)
-        a, b = xy[:-1], xy[1:]
-        ab = b - a
-        seg = np.hypot(ab[:, 0], ab[:, 1])
-        t = np.clip(((pose.x_m - a[:, 0]) * ab[:, 0] + (pose.y_m - a[:, 1]) * ab[:, 1]) / np.maximum(seg**2, 1e-12),
-                    0.0, 1.0)
-        d = np.hypot(a[:, 0] + t * ab[:, 0] - pose.x_m, a[:, 1] + t * ab[:, 1] - pose.y_m)
-        k = int(np.argmin(d))
-        return float(d[k] + (1.0 - t[k]) * seg[k] + seg[k + 1:].sum())
+        seg = np.hypot(*np.diff(xy, axis=0).T)
+        k, d, t = nearest_on_polyline(xy, pose.x_m, pose.y_m)
+        return float(d + (1.0 - t) * seg[k] + seg[k + 1:].sum())
 
     def _goal_distance_m(self, pose: Pose2D) -> float:
         return math.hypot(self.goal.x_m - pose.x_m, self.goal.y_m - pose.y_m) if self.goal is not None else 0.0

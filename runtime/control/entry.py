@@ -31,6 +31,7 @@ from ..frames import wrap_angle
 from ..mapping.snapshot import MapSnapshot
 from ..messages import Path, Pose2D
 from .footprint import ObstacleWindow
+from .local_path import nearest_on_polyline
 
 APPROACH, ALIGN = "approach", "align"
 
@@ -95,6 +96,7 @@ class DoorEntry:
         if not self.config.enabled:
             return EntryStep(path)
         self._now = now
+        self._finished = [f for f in self._finished if now - f[3] <= self.config.memory_s]
         before = self._active
         entry = self._current(path, pose, now)
         if entry is not None and entry is not before and snapshot is not None:
@@ -165,7 +167,6 @@ class DoorEntry:
     def _is_finished(self, e) -> bool:
         """Finished within ``memory_s``, here, in this direction (back out through the door is another entry)."""
         c = self.config
-        self._finished = [f for f in self._finished if self._now - f[3] <= c.memory_s]
         return any(math.hypot(e[0] - x, e[1] - y) < c.same_m and abs(wrap_angle(e[2] - yaw)) < 0.5
                    for x, y, yaw, _ in self._finished)
 
@@ -229,25 +230,14 @@ def _distance_to(path: Path, e) -> float:
     xy = np.asarray(path.xy_m, dtype=np.float64)
     if len(xy) < 2:
         return math.inf
-    _, d, _ = _nearest(xy, e[0], e[1])
+    _, d, _ = nearest_on_polyline(xy, e[0], e[1])
     return d
-
-
-def _nearest(xy: np.ndarray, x: float, y: float) -> tuple[int, float, float]:
-    """(segment index, distance, t along it) of the polyline point nearest (x, y)."""
-    a, b = xy[:-1], xy[1:]
-    ab = b - a
-    l2 = np.maximum((ab ** 2).sum(axis=1), 1e-12)
-    t = np.clip(((x - a[:, 0]) * ab[:, 0] + (y - a[:, 1]) * ab[:, 1]) / l2, 0.0, 1.0)
-    d = np.hypot(a[:, 0] + t * ab[:, 0] - x, a[:, 1] + t * ab[:, 1] - y)
-    k = int(np.argmin(d))
-    return k, float(d[k]), float(t[k])
 
 
 def _until(path: Path, x: float, y: float) -> Path:
     """The path up to the entry point (which becomes its end)."""
     xy = np.asarray(path.xy_m, dtype=np.float64)
-    k, _, _ = _nearest(xy, x, y)
+    k, _, _ = nearest_on_polyline(xy, x, y)
     head = xy[:k + 1]
     if math.hypot(head[-1, 0] - x, head[-1, 1] - y) < 1e-6:
         head = head[:-1]

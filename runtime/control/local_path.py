@@ -27,6 +27,18 @@ def resample(xy: np.ndarray, spacing_m: float) -> np.ndarray:
     return np.column_stack((np.interp(t, s, xy[:, 0]), np.interp(t, s, xy[:, 1])))
 
 
+def nearest_on_polyline(xy: np.ndarray, x: float, y: float) -> tuple[int, float, float]:
+    """(segment index, distance, t in [0, 1] along that segment) of the polyline's point nearest (x, y); the
+    polyline has at least two points."""
+    a, b = xy[:-1], xy[1:]
+    ab = b - a
+    l2 = np.maximum((ab ** 2).sum(axis=1), 1e-12)
+    t = np.clip(((x - a[:, 0]) * ab[:, 0] + (y - a[:, 1]) * ab[:, 1]) / l2, 0.0, 1.0)
+    d = np.hypot(a[:, 0] + t * ab[:, 0] - x, a[:, 1] + t * ab[:, 1] - y)
+    k = int(np.argmin(d))
+    return k, float(d[k]), float(t[k])
+
+
 @dataclass(frozen=True)
 class LocalPath:
     points: np.ndarray       # (M, 2) from the robot's nearest path point, lookahead_m ahead (M >= 1)

@@ -73,10 +73,7 @@ def opening_axis(lethal: np.ndarray, cells: np.ndarray, radius_cells: float) -> 
     walls' is good to a degree or two. The cells' own direction when the walls give no clear line."""
     rough = principal_direction(cells)
     centre = cells.mean(axis=0)
-    r = int(math.ceil(radius_cells))
-    y0, x0 = max(int(centre[0]) - r, 0), max(int(centre[1]) - r, 0)
-    iy, ix = np.nonzero(lethal[y0:int(centre[0]) + r + 1, x0:int(centre[1]) + r + 1])
-    pts = np.column_stack((iy + y0, ix + x0)).astype(np.float64)
+    pts = _lethal_near(lethal, centre, radius_cells)
     pts = pts[((pts - centre) ** 2).sum(axis=1) <= radius_cells ** 2]
     if len(pts) < 8:
         return rough
