@@ -9,6 +9,15 @@ sliver of it); its only evidence was the hit points of the last revolution that 
 5.4 m, coverage 0.72; seed 6: 15 contacts; sending the command in the tick it is computed: seeds 1-3). Fixed in
 mapping/hits.py: a point no later revolution could see (its position inside every later revolution's blind region)
 is its position's last look, used whatever else its cell holds and kept beyond the ring while it stays blind.
+
+dm_train_img_2450, ``nearest``, ``scan2d``, seed 7: at 67.4 s the robot, at 0.8 m/s, passes a convex wall corner
+0.5 m ahead and to its right. The window's points of the corner's tip had failed the outlier test (a point counts
+where 5 points of other revolutions lie in front of it along its beam: a beam at a tip has surface on one side
+only, so fewer), and the cell kept only the points that passed, the nearest 2.7 cm from the tip along its face.
+Every rollout cleared that; the next revolution's tip points passed, and then none did, braking included: the
+base, at 2 m/s^2, ran its front corner onto the tip (5 contacts, odometry drift 1.1 m). Fixed in
+control/window_build.py: a point that fails the test is dropped only where a passing point lies behind it along
+its beam (``_shadowed``: the surface its beam met is farther), not merely because another point of its cell passed.
 """
 from __future__ import annotations
 
@@ -26,6 +35,7 @@ from runtime.mapping.hits import BlindRegion, HitMemory, HitMemoryConfig, HitPoi
 from runtime.mapping.snapshot import FREE, GridGeometry, MapSnapshot
 
 MAP = Path(__file__).resolve().parents[1] / "drivers" / "sim" / "maps" / "dm_train_img_1605_c10.yaml"
+CORNER_MAP = Path(__file__).resolve().parent / "fixtures" / "maps" / "dm_train_img_2450.yaml"
 BOX = BlindRegion((-0.36, 0.36), (-0.34, 0.34), 0.3, 0.306, 0.29)
 
 
@@ -136,3 +146,59 @@ def test_blind_region_is_the_box_and_the_disk_in_the_body_frame(yaw):
     assert not BOX.contains(*at(0.0, 0.35), 1.0, 2.0, yaw)[0]
     assert BlindRegion(None, None, 0.3).contains(*at(0.2, 0.2), 1.0, 2.0, yaw)[0]
     assert not BlindRegion(None, None, 0.3).contains(*at(0.0, 0.33), 1.0, 2.0, yaw)[0]
+
+
+# ---------------------------------------------------------------- a convex corner's tip (dm_train_img_2450)
+def test_nearest_scan2d_seed7_passes_the_convex_corner_without_contact():
+    """First contact was at 67.8 s (0.8 m/s towards the corner until 67.5 s)."""
+    settings, sim = consistent(*load_config(None), "scan2d")
+    spec = RunSpec(map_yaml=CORNER_MAP, explorer="nearest", seed=7, max_sim_s=75.0)
+    result = LockstepSim(spec, settings, sim).run()
+    assert result.world.collisions == [] and result.collisions == 0
+    assert result.odometry_drift_m < 0.05
+
+
+def _corner_hits(rng, revs=6, sigma=0.01):
+    """The bottom face (y = 1.0, x from 1.0 to 1.5) of a wall block whose convex corner is (1.0, 1.0), seen from
+    (0.95, 0.45), ranges noisy along each beam: (xy, mark, rev, sensor). Only the newest of ``revs`` revolutions
+    sees the tip; the older ones see the face from x = 1.02 on (what a robot closing in at 0.8 m/s gets: the
+    tip's first returns, with nothing of earlier revolutions in front of them along their beams)."""
+    sensor = np.array([0.95, 0.45])
+    xy, mark, rev = [], [], []
+    for r in range(revs):
+        xs = np.arange(1.0005 if r == revs - 1 else 1.0205, 1.5, 0.005)
+        face = np.column_stack((xs, np.full_like(xs, 1.0)))
+        u = face - sensor
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        p = face + u * rng.normal(0.0, sigma, (xs.size, 1))
+        xy.append(p)
+        mark.append(p + 0.03 * u)
+        rev.append(np.full(xs.size, r))
+    return np.vstack(xy), np.vstack(mark), np.concatenate(rev), sensor
+
+
+def test_the_window_keeps_a_convex_corners_tip_but_drops_a_point_short_of_the_face():
+    from dataclasses import replace
+    import sys
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from test_control_footprint import snapshot_of
+    from runtime.mapping.snapshot import OCCUPIED
+    rng = np.random.default_rng(7)
+    tri = np.full((40, 40), FREE, np.uint8)
+    tri[20:, 20:] = OCCUPIED                                  # the block: x >= 1.0, y >= 1.0
+    xy, mark, rev, sensor = _corner_hits(rng)
+    beam = np.array([1.25, 1.0]) - sensor
+    beam /= np.linalg.norm(beam)
+    short = np.array([1.25, 1.0]) - 0.045 * beam              # 4.5 cm short of the face, newest revolution
+    xy = np.vstack((xy, short))
+    mark = np.vstack((mark, short + 0.03 * beam))
+    rev = np.concatenate((rev, [rev.max()]))
+    hits = HitPoints(xy, mark, rev, np.zeros(rev.size, bool), support_m=0.015, support_points=5)
+    window = ObstacleWindow.around(replace(snapshot_of(tri), hits=hits), 1.0, 0.8, 0.6)
+    pts = np.column_stack((window.origin_x_m + window.point_uv[:, 0] * window.resolution_m,
+                           window.origin_y_m + window.point_uv[:, 1] * window.resolution_m))
+    tip = pts[(pts[:, 0] < 1.05) & (pts[:, 1] > 0.95)]
+    assert tip.size and tip[:, 0].min() < 1.008               # the tip stays where the returns put it
+    assert not np.any(np.all(np.isclose(pts, short), axis=1))  # a point short of the face is still dropped
+    # A footprint whose corner reaches 1.5 cm past the tip along the face and 1.5 cm into it touches it.
+    assert pose_collides(window, 1.0 - 0.306 + 0.015, 1.0 - 0.29 + 0.015, 0.0, 0.306, 0.29)

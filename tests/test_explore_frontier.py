@@ -304,3 +304,26 @@ def test_a_frontier_only_the_raw_mask_sees_is_explored_not_declared_done():
     step = FrontierExplorer(ExploreConfig()).step(snap, 0.0, 0.0)
     assert isinstance(step, Goal)
     assert step.x_m > 5.0                        # towards the sliver (x = 6 m), not anywhere in the room
+
+
+def test_a_corridor_too_narrow_for_a_passable_frontier_is_explored_once_the_rest_is_blacklisted():
+    # A 0.7 m corridor leaves a passable channel two cells wide: its end is a frontier under ``min_group_m`` on
+    # the inflated grid, denoised or not, and only the free-cell base sees it. With the room's own frontier
+    # blacklisted the explorer must fall through to that base, not end ``all_blacklisted`` (he_e3fb5a6f: 58 %).
+    tri = grid(80, 160, OCCUPIED)
+    tri[10:70, 10:90] = FREE                      # the room, 4 x 3 m
+    tri[10:70, 10:30] = UNKNOWN                   # the unexplored left of it: the frontier that fails
+    tri[33:47, 90:120] = FREE                     # a 0.7 m corridor out of its right wall, 1.5 m long
+    tri[33:47, 120:150] = UNKNOWN                 # ... into unknown space
+    snap = snapshot(tri, (3.0, 2.0))
+    assert rescue(snap, FrontierConfig(denoise_cells=0)).goals_xy_m.shape[0] == 1     # the room's frontier only
+    e = FrontierExplorer()
+    first = e.step(snap, 0.0, 0.0)
+    assert isinstance(first, Goal) and first.x_m < 2.0
+    e.report(first, "failed")
+    second = e.step(snap, 0.1, 0.0)
+    assert isinstance(second, Goal) and second.x_m > 4.0                              # towards the corridor
+    assert e.last.extra["base"] == "free"
+    e.report(second, "failed")
+    done = e.step(snap, 0.2, 0.0)
+    assert isinstance(done, Done) and done.reason == "all_blacklisted"

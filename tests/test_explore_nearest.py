@@ -87,3 +87,25 @@ def test_a_ring_of_frontier_round_the_robot_is_gone_to_not_reached_where_the_rob
     goal = e.step(snapshot(tri, robot, res), 0.0, 0.0)
     assert isinstance(goal, Goal)
     assert np.hypot(goal.x_m - robot[0], goal.y_m - robot[1]) > 2.0
+
+
+def test_a_corridor_too_narrow_for_a_passable_region_is_gone_to_once_the_rest_is_blacklisted():
+    # A 0.8 m corridor ends in a passable frontier four cells wide, under ``min_region_m``: only the free-cell
+    # base sees it (he_e3fb5a6f). With the room's own frontier blacklisted, nearest must fall through to that base rather
+    # than end ``all_blacklisted``.
+    from test_explore_support import grid
+    tri = grid(80, 160, OCCUPIED)
+    tri[10:70, 10:90] = FREE
+    tri[10:70, 10:30] = UNKNOWN                   # the unexplored left of the room: the region that fails
+    tri[32:48, 90:120] = FREE                     # a 0.8 m corridor out of its right wall
+    tri[32:48, 120:150] = UNKNOWN
+    snap = snapshot(tri, (3.0, 2.0))
+    e = NearestExplorer()
+    first = e.step(snap, 0.0, 0.0)
+    assert isinstance(first, Goal) and first.x_m < 2.0
+    e.report(first, "failed")
+    second = e.step(snap, 0.1, 0.0)
+    assert isinstance(second, Goal) and second.x_m > 4.0
+    e.report(second, "failed")
+    done = e.step(snap, 0.2, 0.0)
+    assert isinstance(done, Done) and done.reason == "all_blacklisted"

@@ -101,7 +101,8 @@ def _supported(tri, y0, x0, w, h, cell, hxy, hmark, hrev, hlast, support_m, supp
     than it), or when it is held because its position went blind (an older last look: no later revolution could
     have confirmed it; the wall corner beside the body, tests/test_collision_regressions.py). The beam is the
     point's measured-to-marked direction; where the two coincide (no hit offset) a disc of ``support_m`` is used.
-    In a cell where some point passes, the others are dropped (``cell[k] = -1``: they still explain cells); in
+    In a cell where some point passes, the others that a passing point lies behind (``_shadowed``) are dropped
+    (``cell[k] = -1``: they still explain cells); in
     a cell where none passes and the grid holds it FREE, all are outliers (``cell[k] = -2``: they explain
     nothing); elsewhere (occupied, unknown, beyond the map) they all stay. Points are bucketed by window cell
     once; a point's search is its cell's 3 x 3 neighbourhood (``support_m`` is at most a cell) and stops at
@@ -142,11 +143,43 @@ def _supported(tri, y0, x0, w, h, cell, hxy, hmark, hrev, hlast, support_m, supp
         if c < 0 or ok[k]:
             continue
         if cell_ok[c]:
-            cell[k] = -1
+            if _shadowed(k, c, w, h, count, order, hxy, hmark, ok, support_m):
+                cell[k] = -1
         else:
             gy, gx = y0 + c // w, x0 + c % w
             if 0 <= gy < gh and 0 <= gx < gw and tri[gy, gx] == FREE:
                 cell[k] = -2
+
+
+@numba.njit(cache=True, nogil=True)
+def _shadowed(k, c, w, h, count, order, hxy, hmark, ok, support_m):  # pragma: no cover - compiled
+    """Whether a passing point (of any revolution) lies behind point k along its beam, more than ``support_m``
+    farther from the sensor and within ``support_m`` of the beam's line: the surface its beam really met is
+    there, so k is short of it. (At twice ``support_m`` the side doors' jambs kept points 2 cm short: over the 24
+    side-door scenes recoveries went 22 -> 46 and one more door was not passed; at ``support_m`` 23, as before.)
+    A point with no such point behind it is the edge of what the passing points show, e.g. a convex corner's tip,
+    where a beam has surface on one side only and so fewer points in front of it: dropping those retreated the
+    tip 2.7 cm along its face, and DWA drove the body's corner onto it (dm_train_img_2450, ``nearest``)."""
+    ux = hmark[k, 0] - hxy[k, 0]
+    uy = hmark[k, 1] - hxy[k, 1]
+    norm = math.sqrt(ux * ux + uy * uy)
+    if norm <= 1e-9:
+        return True                      # no beam direction: the cell's passing points stand for it, as before
+    ux /= norm
+    uy /= norm
+    iy, ix = c // w, c % w
+    for ny in range(max(iy - 1, 0), min(iy + 2, h)):
+        for nx in range(max(ix - 1, 0), min(ix + 2, w)):
+            nc = ny * w + nx
+            for q in range(count[nc], count[nc + 1]):
+                j = order[q]
+                if not ok[j]:
+                    continue             # (of any revolution: a cell tests its newest passing one's points only)
+                dx = hxy[j, 0] - hxy[k, 0]
+                dy = hxy[j, 1] - hxy[k, 1]
+                if dx * ux + dy * uy > support_m and abs(dx * uy - dy * ux) <= support_m:
+                    return True
+    return False
 
 
 @numba.njit(cache=True, nogil=True)

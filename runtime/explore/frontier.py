@@ -1,10 +1,11 @@
 """Ours: the frontier-rescue explorer (``frontier``), the paper's rescue pipeline (``rescue.py``) with the memory a
 real robot needs around it.
 
-- Frontiers on the inflated grid first (denoised, the paper's pipeline); when none of them is reachable, the same
-  without the denoising opening (a frontier one cell wide along a rotated wall or at the end of a fan of beams is
-  what the opening removes first: on two dev maps that ended exploration at 33 % and 44 % with ``no_frontier``),
-  and then the fallback on every free cell (``narrow_fallback``; pockets behind openings narrower than the robot,
+- Frontiers on the inflated grid first (denoised, the paper's pipeline); when none of them is reachable or usable
+  (every reachable one blacklisted, visited or rejected), the same without the denoising opening (a frontier one
+  cell wide along a rotated wall or at the end of a fan of beams is what the opening removes first: on two dev
+  maps that ended exploration at 33 % and 44 % with ``no_frontier``; the end of a corridor's narrow passable
+  channel, ``_stages``), and then the fallback on every free cell (``narrow_fallback``; pockets behind openings narrower than the robot,
   looked at from a reachable cell).
 - Blacklist: a goal reported ``failed`` (the planner/controller could not get there) excludes every candidate
   within ``blacklist_radius_m``. A ``preempted`` goal is never a failure. A ``reached`` goal marks its
@@ -93,31 +94,48 @@ class FrontierExplorer:
     def _plan(self, snapshot: MapSnapshot, now_s: float, keep_allowed: bool) -> Goal | Done | None:
         self._plan_now = False
         self._last_plan_s = now_s
-        result = rescue(snapshot, self._cfg)
-        if not result.reachable.any() and self._cfg.denoise_cells > 1:
-            result = rescue(snapshot, self._raw)                 # thin frontiers the opening removed
-        if not result.reachable.any() and self._cfg.narrow_fallback:
-            result = rescue(snapshot, self._cfg, base="free")     # pockets behind openings narrower than the robot
+        first = None                 # the first stage with reachable candidates: what all_blacklisted reports
+        for result in self._stages(snapshot):
+            self.last_result = result
+            view = {"stamp_s": now_s, "frontier_cells": result.cells, "clusters_xy_m": result.centres_xy_m,
+                    "candidates_xy_m": result.goals_xy_m, "costs": result.cost, "extra": {"base": result.base}}
+            if not result.reachable.any():
+                if not result.any_reachable:
+                    view["extra"]["why"] = "nothing reachable"
+                    self.last = Considered(status="wait", **view)
+                    return None
+                continue
+            goals = result.goals_xy_m
+            skipped = np.full(goals.shape[0], "", dtype=object)
+            skipped[~result.reachable] = "unreachable"
+            skipped[(skipped == "") & self.blacklist.mask(goals)] = "blacklisted"
+            skipped[(skipped == "") & self.visited.mask(goals)] = "visited"
+            best, best_xy = self._first_usable(snapshot, result, skipped)
+            if best >= 0:
+                return self._choose(snapshot, result, view, skipped, best, best_xy, now_s, keep_allowed)
+            first = first or (result, view, skipped)
+        if first is None:
+            return self._finish(now_s, "no_frontier",
+                                f"no reachable frontier ({self.last_result.cells.shape[0]} cells seen)", view)
+        result, view, skipped = first
         self.last_result = result
-        view = {"stamp_s": now_s, "frontier_cells": result.cells, "clusters_xy_m": result.centres_xy_m,
-                "candidates_xy_m": result.goals_xy_m, "costs": result.cost, "extra": {"base": result.base}}
-        reachable = result.reachable
-        if not reachable.any():
-            if not result.any_reachable:
-                view["extra"]["why"] = "nothing reachable"
-                self.last = Considered(status="wait", **view)
-                return None
-            return self._finish(now_s, "no_frontier", f"no reachable frontier ({result.cells.shape[0]} cells seen)",
-                                view)
-        goals = result.goals_xy_m
-        skipped = np.full(goals.shape[0], "", dtype=object)
-        skipped[~reachable] = "unreachable"
-        skipped[(skipped == "") & self.blacklist.mask(goals)] = "blacklisted"
-        skipped[(skipped == "") & self.visited.mask(goals)] = "visited"
-        best, best_xy = self._first_usable(snapshot, result, skipped)
-        if best < 0:
-            return self._finish(now_s, "all_blacklisted", f"{goals.shape[0]} candidates, none usable", view,
-                                skipped)
+        return self._finish(now_s, "all_blacklisted", f"{result.goals_xy_m.shape[0]} candidates, none usable",
+                            view, skipped)
+
+    def _stages(self, snapshot: MapSnapshot):
+        """The rescue on the inflated grid; then without the denoising opening; then on every free cell. A stage
+        runs only where the ones before it offered nothing usable (no reachable candidate, or every reachable one
+        blacklisted, visited or rejected): a corridor narrower than about 0.9 m leaves a passable channel whose
+        end is a frontier of under ``min_group_m`` once the opening has thinned it (he_e3fb5a6f: 4 cells; 13
+        raw), so the first stage alone ended exploration ``all_blacklisted`` at 58 % with that corridor open."""
+        yield rescue(snapshot, self._cfg)
+        if self._cfg.denoise_cells > 1:
+            yield rescue(snapshot, self._raw)                    # thin frontiers the opening removed
+        if self._cfg.narrow_fallback:
+            yield rescue(snapshot, self._cfg, base="free")       # pockets behind openings narrower than the robot
+
+    def _choose(self, snapshot: MapSnapshot, result: RescueResult, view: dict, skipped: np.ndarray, best: int,
+                best_xy: tuple[float, float], now_s: float, keep_allowed: bool) -> Goal | None:
         if keep_allowed and self._current is not None and self._keep(snapshot, result, skipped, best):
             self.last = Considered(status="keep", skipped=tuple(skipped), chosen=best, **view)
             return None

@@ -2,7 +2,8 @@
 
 - Frontier cells: cells the robot's centre may occupy with an unknown 8-neighbour, raw (no denoising); frontier
   regions: their 8-connected groups of at least the robot's size (``min_region_m``, the Scout-Mini's 0.58 m
-  width). With none accessible, the same on every free cell (``narrow_fallback``, as ours; frontier_cells.py).
+  width). With none accessible or usable (all blacklisted or visited), the same on every free cell
+  (``narrow_fallback``, as ours; frontier_cells.py).
 - Nearest accessible by path: a region's distance is the smallest path distance (``reach_m``, from the map stage,
   not a straight line) to any of its cells, or, for cells inside the inflation, to the nearest reachable cell
   that sees them within the goal adapter's radius; the nearest region wins, regions with no such cell are
@@ -98,26 +99,44 @@ class NearestExplorer:
             self._current = None
 
     def _plan(self, snapshot: MapSnapshot, now_s: float) -> Goal | Done | None:
+        """The nearest usable region on the inflated grid; where none is accessible or every accessible one is
+        blacklisted or visited, the same on every free cell (``narrow_fallback``): a corridor under ~0.9 m ends
+        in a passable frontier shorter than ``min_region_m``, which only the free-cell base sees."""
         self._last_plan_s = now_s
         res = snapshot.geometry.resolution_m
         min_cells = max(1, int(math.ceil(self._cfg.min_region_m / res - 1e-9)))
         snap_cells = int(math.floor(self.config.adapter.snap_radius_m / res + 1e-9))
+        excluded = None                    # the first base with accessible regions, all excluded
         for base in ("passable", "free") if self._cfg.narrow_fallback else ("passable",):
             cells, labels, sizes = frontier_groups(snapshot, 0, min_cells, base, self._cfg.wall_gap_cells)
-            dist, centroid, near_cell, shortest, snapped = region_table(snapshot, cells, labels, sizes.shape[0],
-                                                                        snap_cells)
-            if np.isfinite(dist).any():
-                break
-        if not np.isfinite(dist).any():
-            if not anything_reachable(snapshot):
-                self.last = Considered(now_s, "wait", extra={"why": "nothing reachable"})
-                return None
-            return self._finish(now_s, "no_frontier", "no accessible frontier region", {"stamp_s": now_s})
-        order = np.argsort(dist, kind="stable")
-        goals = np.full((sizes.shape[0], 2), np.nan)
+            table = region_table(snapshot, cells, labels, sizes.shape[0], snap_cells)
+            if not np.isfinite(table[0]).any():
+                continue
+            chosen, goals, skipped = self._nearest_usable(snapshot, cells, table)
+            view = {"stamp_s": now_s, "frontier_cells": cells, "clusters_xy_m": table[1], "candidates_xy_m": goals,
+                    "costs": table[0]}
+            if chosen >= 0:
+                goal = Goal(stamp_s=now_s, x_m=float(goals[chosen, 0]), y_m=float(goals[chosen, 1]), source=NAME,
+                            info_gain=float(sizes[chosen] * res))
+                self._current = goal
+                self.last = Considered(status="goal", skipped=tuple(skipped), chosen=chosen, **view)
+                return goal
+            excluded = excluded or (view, skipped, sizes.shape[0])
+        if excluded is not None:
+            view, skipped, n = excluded
+            return self._finish(now_s, "all_blacklisted", f"{n} regions, all excluded", view, skipped)
+        if not anything_reachable(snapshot):
+            self.last = Considered(now_s, "wait", extra={"why": "nothing reachable"})
+            return None
+        return self._finish(now_s, "no_frontier", "no accessible frontier region", {"stamp_s": now_s})
+
+    def _nearest_usable(self, snapshot: MapSnapshot, cells: np.ndarray, table: tuple
+                        ) -> tuple[int, np.ndarray, list[str]]:
+        """(region index or -1, goal per region tried (NaN where not), skip reason per region)."""
+        dist, centroid, near_cell, shortest, snapped = table
+        goals = np.full((dist.shape[0], 2), np.nan)
         skipped = ["" if np.isfinite(d) else "inaccessible" for d in dist]
-        chosen = -1
-        for r in order:
+        for r in np.argsort(dist, kind="stable"):
             if skipped[r]:
                 continue
             near_xy = snapshot.geometry.xy_of(int(cells[near_cell[r], 0]), int(cells[near_cell[r], 1]))
@@ -132,17 +151,8 @@ class NearestExplorer:
             elif self.visited.contains(*xy):
                 skipped[r] = "visited"
             else:
-                chosen = int(r)
-                break
-        view = {"stamp_s": now_s, "frontier_cells": cells, "clusters_xy_m": centroid, "candidates_xy_m": goals,
-                "costs": dist}
-        if chosen < 0:
-            return self._finish(now_s, "all_blacklisted", f"{sizes.shape[0]} regions, all excluded", view, skipped)
-        goal = Goal(stamp_s=now_s, x_m=float(goals[chosen, 0]), y_m=float(goals[chosen, 1]), source=NAME,
-                    info_gain=float(sizes[chosen] * res))
-        self._current = goal
-        self.last = Considered(status="goal", skipped=tuple(skipped), chosen=chosen, **view)
-        return goal
+                return int(r), goals, skipped
+        return -1, goals, skipped
 
     def _finish(self, now_s: float, reason: str, detail: str, view: dict | None = None,
                 skipped: list[str] | None = None) -> Done:
