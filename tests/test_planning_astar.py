@@ -382,3 +382,26 @@ def test_a_side_door_s_entry_lies_where_the_robot_may_turn_in_place_facing_along
 def test_no_entry_where_the_path_meets_no_tight_opening():
     tri = np.full((60, 60), FREE, np.uint8)
     assert plan(make_snapshot(tri), (0.5, 0.5), (2.5, 2.5)).extra["entries"] == ()
+
+
+def test_a_070_m_door_gets_an_entry_and_a_lead_in_but_a_path_along_one_wall_or_round_a_corner_does_not():
+    """``door_keep_cost`` (lead_in.door_cells): a door under ~0.73 m is tight though its middle is shallower in
+    the ramp than ``prune_keep_cost`` -- it has lethal cells on both sides; a wall the path skirts or a convex
+    corner it rounds, at the same depth, has them on one side only."""
+    tri = np.full((80, 80), FREE, np.uint8)
+    tri[:, 40:43] = OCCUPIED
+    tri[34:48, 40:43] = FREE                                  # a 14-cell (0.70 m) door, axis y = 2.05
+    snap = make_snapshot(tri)
+    path = plan(snap, (1.2, 3.2), (3.2, 1.4))
+    assert len(path.extra["entries"]) == 1
+    x, y, yaw = path.extra["entries"][0]
+    assert abs(y - 2.05) <= 0.05 and x < 2.0 and abs(yaw) <= 0.05
+    assert _straight_before(path.xy_m, 2.0, 2.05, tol=0.03) >= 0.4
+    off = plan(snap, (1.2, 3.2), (3.2, 1.4), PlannerConfig(door_keep_cost=256))
+    assert off.extra["entries"] == ()                          # without it the door is not tight
+    corner = np.full((80, 80), FREE, np.uint8)
+    corner[40:80, 40:80] = OCCUPIED                             # a convex corner at (2.0, 2.0)
+    round_it = plan(make_snapshot(corner), (1.5, 3.6), (3.6, 1.5))
+    assert round_it.extra["entries"] == ()
+    assert np.array_equal(round_it.xy_m, plan(make_snapshot(corner), (1.5, 3.6), (3.6, 1.5),
+                                              PlannerConfig(door_keep_cost=256)).xy_m)   # pruned as before

@@ -24,7 +24,7 @@ from ..messages import Path
 from . import kernels
 from .config import PlannerConfig
 from .failures import GoalOccupied, NoPathFound, PlannerTimedOut, StartOccupied
-from .lead_in import lead_ins_and_entries
+from .lead_in import door_cells, lead_ins_and_entries
 
 # Tie-break: inflate the heuristic by one part in a million so that, among equal-f nodes, the one nearer the goal
 # is expanded first (far fewer expansions in open space); paths stay within 1e-6 of optimal.
@@ -173,13 +173,13 @@ class AStarPlanner:
                          config.heuristic_weight * (1.0 + TIE_BREAK))
         self._run_bounded(search, expired, cells)
         path_cells = search.cells()
-        kept = (kernels.prune(path_cells, lethal, cost, lut, config.prune_keep_cost) if config.prune
+        tight = door_cells(path_cells, lethal, cost, config.prune_keep_cost, config.door_keep_cost)
+        kept = (kernels.prune_kept(path_cells, lethal, cost, lut, tight) if config.prune
                 else np.arange(len(path_cells)))
         vertices = path_cells[kept]
         entries: list = []
         if config.prune:
-            tight = cost[vertices[:, 0], vertices[:, 1]] >= config.prune_keep_cost
-            vertices, entries = lead_ins_and_entries(vertices, tight, lethal, cost, lut, config.lead_in_m,
+            vertices, entries = lead_ins_and_entries(vertices, tight[kept], lethal, cost, lut, config.lead_in_m,
                                                      geo.resolution_m)
         path = _to_path(snapshot, vertices, len(path_cells), start_xy, goal_xy, search, s_cell != search_start)
         path.extra["entries"] = tuple(

@@ -25,6 +25,9 @@ class PlannerConfig:
     prune_keep_cost: int = 150          # ... never skipping a cell whose cost byte is this or more (< ~0.34 m from
                                         # a wall: a door narrower than ~0.68 m); 256 = off. 126 (~0.37 m) also
                                         # caught 0.72 m doors but left staircases round corridor corners
+    door_keep_cost: int = 60            # ... nor one of this cost or more (< ~0.365 m from a wall's face) with lethal cells
+                                        # on opposite sides of it (a door under ~0.73 m, lead_in.door_cells);
+                                        # such cells are tight: lead-ins and entries; 256 = off
     start_escape_radius_m: float = 0.0  # a start inside lethal cells may step to the nearest free cell this close
     lead_in_m: float = 0.5              # the path meets a tight opening's axis this far before it and leaves it as
                                         # far beyond (lead_in.py); 0 = off
@@ -34,8 +37,9 @@ class PlannerConfig:
             raise ValueError(f"cost_weight must be >= 0 (got {self.cost_weight})")
         if self.unknown_cost < 0:
             raise ValueError(f"unknown_cost must be >= 0 (got {self.unknown_cost})")
-        if not 0 <= self.prune_keep_cost <= 256:
-            raise ValueError(f"prune_keep_cost must be in [0, 256] (got {self.prune_keep_cost})")
+        for name in ("prune_keep_cost", "door_keep_cost"):
+            if not 0 <= getattr(self, name) <= 256:
+                raise ValueError(f"{name} must be in [0, 256] (got {getattr(self, name)})")
         positive("max_expansions", self.max_expansions)
         positive("deadline_check_every", self.deadline_check_every)
         if not self.heuristic_weight >= 1.0:

@@ -191,36 +191,44 @@ def segment_clear(lethal, cost, lut, y0, x0, y1, x1, max_mult):  # pragma: no co
 
 
 @numba.njit(cache=True, nogil=True)
-def prune(cells, lethal, cost, lut, keep_cost=256):  # pragma: no cover - compiled
+def prune_kept(cells, lethal, cost, lut, keep):  # pragma: no cover - compiled
     """Indices of the cells kept by greedy line-of-sight shortcutting.
 
     From each kept cell, the path jumps to the farthest later cell it can see, where "see" also requires that no
     cell on the shortcut costs more than the worst cell of the stretch it replaces: shortcuts may not cut
-    through the inflation ramp the search chose to skirt. A cell whose cost byte is ``keep_cost`` or more (deep
-    in the ramp: a door, a narrow passage) is never skipped, so the path through a tight opening stays the
+    through the inflation ramp the search chose to skirt. A cell flagged in ``keep`` (bool per cell: deep in the
+    ramp, a door, a narrow passage) is never skipped, so the path through a tight opening stays the
     search's own, down the ramp's valley along the opening's axis, instead of a chord that enters it at an angle
     the body cannot turn out of (a 0.58 m robot in a 0.68 m door must be within ~5 degrees of its axis).
     """
     n = cells.shape[0]
-    keep = np.empty(n, dtype=np.int64)
-    keep[0] = 0
+    out = np.empty(n, dtype=np.int64)
+    out[0] = 0
     m = 1
     anchor = 0
     while anchor < n - 1:
         best = anchor + 1
         worst = max(lut[cost[cells[anchor, 0], cells[anchor, 1]]], lut[cost[cells[best, 0], cells[best, 1]]])
         j = anchor + 2
-        tight = (cost[cells[anchor, 0], cells[anchor, 1]] >= keep_cost
-                 or cost[cells[best, 0], cells[best, 1]] >= keep_cost)
+        tight = keep[anchor] or keep[best]
         while j < n and not tight:
-            tight = cost[cells[j, 0], cells[j, 1]] >= keep_cost
+            tight = keep[j]
             worst = max(worst, lut[cost[cells[j, 0], cells[j, 1]]])
             if not segment_clear(lethal, cost, lut, cells[anchor, 0], cells[anchor, 1], cells[j, 0],
                                  cells[j, 1], worst):
                 break
             best = j
             j += 1
-        keep[m] = best
+        out[m] = best
         m += 1
         anchor = best
-    return keep[:m]
+    return out[:m]
+
+
+@numba.njit(cache=True, nogil=True)
+def prune(cells, lethal, cost, lut, keep_cost=256):  # pragma: no cover - compiled
+    """``prune_kept`` keeping every cell whose cost byte is ``keep_cost`` or more."""
+    keep = np.empty(cells.shape[0], dtype=np.bool_)
+    for i in range(cells.shape[0]):
+        keep[i] = cost[cells[i, 0], cells[i, 1]] >= keep_cost
+    return prune_kept(cells, lethal, cost, lut, keep)

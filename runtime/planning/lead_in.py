@@ -39,6 +39,42 @@ CLEARANCE_CAP_CELLS = 4.0   # ... farther than this (0.2 m at 5 cm: ~0.5 m from 
                             # turn in place) counts the same: a longer lead is a longer path
 
 
+def door_cells(cells: np.ndarray, lethal: np.ndarray, cost: np.ndarray, keep_cost: int, door_cost: int,
+               radius_cells: int = 4) -> np.ndarray:
+    """bool per path cell: tight, i.e. kept by pruning and a candidate for a lead-in and an entry. A cell whose
+    cost byte is ``keep_cost`` or more is; one of ``door_cost`` or more only where lethal cells lie on opposite
+    sides of it (within ``radius_cells``, their directions more than 120 degrees apart): between a door's jambs
+    or in a narrow corridor, not beside a single wall or round a convex corner, where keeping the search's own
+    cells leaves a staircase. Such a run counts only where none of its cells is ``keep_cost`` deep (a tighter
+    door keeps the extent its deep cells give, and its lead-in and entry with it). Why two levels: a 0.58 m robot
+    needs an entry along the axis of a 0.70 m door too, but the ramp is that deep along every wall the path
+    skirts."""
+    c = cost[cells[:, 0], cells[:, 1]]
+    deep = c >= keep_cost
+    door = deep.copy()
+    h, w = lethal.shape
+    for i in np.nonzero((c >= door_cost) & ~deep)[0]:
+        iy, ix = int(cells[i, 0]), int(cells[i, 1])
+        y0, y1 = max(iy - radius_cells, 0), min(iy + radius_cells + 1, h)
+        x0, x1 = max(ix - radius_cells, 0), min(ix + radius_cells + 1, w)
+        ys, xs = np.nonzero(lethal[y0:y1, x0:x1])
+        if ys.size < 2:
+            continue
+        v = np.column_stack((ys + (y0 - iy), xs + (x0 - ix))).astype(np.float64)
+        d = np.hypot(v[:, 0], v[:, 1])
+        keep = (d > 0) & (d <= radius_cells)
+        if keep.sum() < 2:
+            continue
+        v, d = v[keep], d[keep]
+        u = v / d[:, None]
+        door[i] = bool((u @ u[int(np.argmin(d))] < -0.5).any())
+    out = deep.copy()
+    for first, last in _tight_runs(door):          # a run with deep cells keeps its deep cells' extent
+        if not deep[first:last + 1].any():
+            out[first:last + 1] = True
+    return out
+
+
 def principal_direction(cells: np.ndarray) -> np.ndarray:
     """Unit vector (dy, dx) of the cells' principal axis, oriented from the first cell towards the last."""
     pts = cells.astype(np.float64)
