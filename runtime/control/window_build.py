@@ -132,7 +132,7 @@ def _supported(tri, y0, x0, w, h, cell, hxy, hmark, hrev, hlast, support_m, supp
             if decided >= 0 and hrev[k] < decided and not hlast[k]:
                 continue
             if (hlast[k] and hrev[k] < newest_rev) or _has_support(k, c, w, h, count, order, hxy, hmark, hrev,
-                                                                    support_m, support_points):
+                                                                    ok, support_m, support_points):
                 ok[k] = True
                 cell_ok[c] = True
                 if decided < 0:
@@ -143,7 +143,7 @@ def _supported(tri, y0, x0, w, h, cell, hxy, hmark, hrev, hlast, support_m, supp
         if c < 0 or ok[k]:
             continue
         if cell_ok[c]:
-            if _shadowed(k, c, w, h, count, order, hxy, hmark, ok, support_m):
+            if _shadowed(k, c, w, h, count, order, hxy, hmark, hrev, ok, support_m):
                 cell[k] = -1
         else:
             gy, gx = y0 + c // w, x0 + c % w
@@ -152,7 +152,7 @@ def _supported(tri, y0, x0, w, h, cell, hxy, hmark, hrev, hlast, support_m, supp
 
 
 @numba.njit(cache=True, nogil=True)
-def _shadowed(k, c, w, h, count, order, hxy, hmark, ok, support_m):  # pragma: no cover - compiled
+def _shadowed(k, c, w, h, count, order, hxy, hmark, hrev, ok, support_m):  # pragma: no cover - compiled
     """Whether a passing point (of any revolution) lies behind point k along its beam, more than ``support_m``
     farther from the sensor and within ``support_m`` of the beam's line: the surface its beam really met is
     there, so k is short of it. (At twice ``support_m`` the side doors' jambs kept points 2 cm short: over the 24
@@ -160,32 +160,23 @@ def _shadowed(k, c, w, h, count, order, hxy, hmark, ok, support_m):  # pragma: n
     A point with no such point behind it is the edge of what the passing points show, e.g. a convex corner's tip,
     where a beam has surface on one side only and so fewer points in front of it: dropping those retreated the
     tip 2.7 cm along its face, and DWA drove the body's corner onto it (dm_train_img_2450, ``nearest``)."""
-    ux = hmark[k, 0] - hxy[k, 0]
-    uy = hmark[k, 1] - hxy[k, 1]
-    norm = math.sqrt(ux * ux + uy * uy)
-    if norm <= 1e-9:
-        return True                      # no beam direction: the cell's passing points stand for it, as before
-    ux /= norm
-    uy /= norm
-    iy, ix = c // w, c % w
-    for ny in range(max(iy - 1, 0), min(iy + 2, h)):
-        for nx in range(max(ix - 1, 0), min(ix + 2, w)):
-            nc = ny * w + nx
-            for q in range(count[nc], count[nc + 1]):
-                j = order[q]
-                if not ok[j]:
-                    continue             # (of any revolution: a cell tests its newest passing one's points only)
-                dx = hxy[j, 0] - hxy[k, 0]
-                dy = hxy[j, 1] - hxy[k, 1]
-                if dx * ux + dy * uy > support_m and abs(dx * uy - dy * ux) <= support_m:
-                    return True
-    return False
+    return _along_beam(k, c, w, h, count, order, hxy, hmark, hrev, ok, support_m, True, 1) >= 1
 
 
 @numba.njit(cache=True, nogil=True)
-def _has_support(k, c, w, h, count, order, hxy, hmark, hrev, support_m, support_points):  # pragma: no cover
+def _has_support(k, c, w, h, count, order, hxy, hmark, hrev, ok, support_m, support_points):  # pragma: no cover
     """``_supported``'s test of point k (in window cell c): ``support_points`` points of other revolutions in front
     of it along its beam within ``support_m`` of the beam's line (a disc of ``support_m`` without a beam)."""
+    return _along_beam(k, c, w, h, count, order, hxy, hmark, hrev, ok, support_m, False,
+                       support_points) >= support_points
+
+
+@numba.njit(cache=True, nogil=True)
+def _along_beam(k, c, w, h, count, order, hxy, hmark, hrev, ok, support_m, behind, limit):  # pragma: no cover
+    """Points near point k's beam (within ``support_m`` of its line, in the 3 x 3 cells round its cell c), counted
+    up to ``limit``: with ``behind``, passing points (``ok``) more than ``support_m`` farther from the sensor than
+    k (``limit`` where k has no beam); else points of other revolutions not farther than k (a disc of
+    ``support_m`` where k has no beam). The beam is k's measured-to-marked direction."""
     ux = hmark[k, 0] - hxy[k, 0]
     uy = hmark[k, 1] - hxy[k, 1]
     norm = math.sqrt(ux * ux + uy * uy)
@@ -193,6 +184,8 @@ def _has_support(k, c, w, h, count, order, hxy, hmark, hrev, support_m, support_
     if tube:
         ux /= norm
         uy /= norm
+    elif behind:
+        return limit                     # no beam direction: the cell's passing points stand for it
     r2 = support_m * support_m
     found = 0
     iy, ix = c // w, c % w
@@ -201,19 +194,22 @@ def _has_support(k, c, w, h, count, order, hxy, hmark, hrev, support_m, support_
             nc = ny * w + nx
             for q in range(count[nc], count[nc + 1]):
                 j = order[q]
-                if hrev[j] == hrev[k]:
+                if (not ok[j]) if behind else hrev[j] == hrev[k]:
                     continue
                 dx = hxy[j, 0] - hxy[k, 0]
                 dy = hxy[j, 1] - hxy[k, 1]
-                if tube:                # in front along the beam (nearer the sensor), within support_m of its line
-                    near = dx * ux + dy * uy <= 0.0 and abs(dx * uy - dy * ux) <= support_m
-                else:
+                along = dx * ux + dy * uy
+                if not tube:
                     near = dx * dx + dy * dy <= r2
+                elif behind:
+                    near = along > support_m and abs(dx * uy - dy * ux) <= support_m
+                else:
+                    near = along <= 0.0 and abs(dx * uy - dy * ux) <= support_m
                 if near:
                     found += 1
-                    if found >= support_points:
-                        return True
-    return False
+                    if found >= limit:
+                        return found
+    return found
 
 
 @numba.njit(cache=True, nogil=True)
