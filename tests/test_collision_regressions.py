@@ -18,6 +18,13 @@ Every rollout cleared that; the next revolution's tip points passed, and then no
 base, at 2 m/s^2, ran its front corner onto the tip (5 contacts, odometry drift 1.1 m). Fixed in
 control/window_build.py: a point that fails the test is dropped only where a passing point lies behind it along
 its beam (``_shadowed``: the surface its beam met is farther), not merely because another point of its cell passed.
+
+dm_train_img_1605_c10, ``frontier``, ``scan2d``, seed 7 (reached once exploration went on to the free-cell base):
+at 49.1 s, 5 cm from a wall face, one return 5.4 cm short of the face lay 1 cm inside the body's own side (its cell
+occupied in the grid, so it stayed). The padding ladder, never letting the robot deeper than it is, then checked
+every rollout 2 cm inside the rectangle, and the body's corner swung onto the wall's tip at 0.6 m/s (2 contacts).
+Fixed in control/controller.py + footprint.py: returns more than 1 cm inside the body at the window's pose are no
+obstacle (the robot cannot stand in a wall it does not touch); they still explain their cells.
 """
 from __future__ import annotations
 
@@ -202,3 +209,30 @@ def test_the_window_keeps_a_convex_corners_tip_but_drops_a_point_short_of_the_fa
     assert not np.any(np.all(np.isclose(pts, short), axis=1))  # a point short of the face is still dropped
     # A footprint whose corner reaches 1.5 cm past the tip along the face and 1.5 cm into it touches it.
     assert pose_collides(window, 1.0 - 0.306 + 0.015, 1.0 - 0.29 + 0.015, 0.0, 0.306, 0.29)
+
+
+# ---------------------------------------------------------------- a return inside the body (dm_train_img_1605_c10)
+def test_frontier_scan2d_seed7_is_not_led_onto_a_wall_tip_by_a_return_inside_the_body():
+    """First contact was at 49.6 s."""
+    settings, sim = consistent(*load_config(None), "scan2d")
+    spec = RunSpec(map_yaml=MAP, explorer="frontier", seed=7, max_sim_s=60.0)
+    result = LockstepSim(spec, settings, sim).run()
+    assert result.world.collisions == [] and result.collisions == 0
+
+
+def test_a_return_inside_the_body_is_no_obstacle_but_one_at_its_edge_is():
+    from dataclasses import replace
+    import sys
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from test_control_footprint import snapshot_of
+    tri = np.full((40, 40), FREE, np.uint8)
+    inside, edge = np.array([0.98, 0.75]), np.array([1.0, 1.295])      # robot at (1, 1), yaw 0: |y| < 0.29
+    xy = np.vstack((inside, edge))
+    hits = HitPoints(xy, xy + [0.0, 0.03], np.array([0, 0]), np.zeros(2, bool))
+    snap = replace(snapshot_of(tri), hits=hits)
+    body = (0.306 - 0.01, 0.29 - 0.01, 0.0)
+    window = ObstacleWindow.around(snap, 1.0, 1.0, 0.8, body=body)
+    assert not pose_collides(window, 1.0, 1.0, 0.0, 0.306, 0.29)          # the one inside is gone ...
+    assert pose_collides(window, 1.0, 1.0, 0.0, 0.306, 0.31)              # ... the one 0.5 cm past the side stays
+    plain = ObstacleWindow.around(snap, 1.0, 1.0, 0.8)
+    assert pose_collides(plain, 1.0, 1.0, 0.0, 0.306, 0.29)               # without the body it is an obstacle

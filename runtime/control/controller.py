@@ -48,6 +48,9 @@ COLLISION = "collision"
 ROTATION_BLOCKED = "rotation_blocked"
 START_IN_COLLISION = "start_in_collision"
 WINDOW_MARGIN_M = 0.3       # the obstacle window reaches this much farther than a cycle needs, to be reused
+INSIDE_MARGIN_M = 0.01      # returns deeper than this inside the body at the window's pose are no obstacle (an outlier: the
+                            # robot cannot stand in a wall it does not touch; one such return shrank the whole
+                            # footprint through the padding ladder, dm_train_img_1605_c10)
 
 
 @dataclass(frozen=True)
@@ -253,7 +256,9 @@ class DwaController:
             if snap is snapshot and math.hypot(pose.x_m - x, pose.y_m - y) + reach_m <= radius:
                 return window
         radius = reach_m + WINDOW_MARGIN_M
-        window = ObstacleWindow.around(snapshot, pose.x_m, pose.y_m, radius, self.config.unknown_is_obstacle)
+        body = (0.5 * self.robot.length_m - INSIDE_MARGIN_M, 0.5 * self.robot.width_m - INSIDE_MARGIN_M, pose.yaw_rad)
+        window = ObstacleWindow.around(snapshot, pose.x_m, pose.y_m, radius, self.config.unknown_is_obstacle,
+                                       body=body)
         self._window = (snapshot, pose.x_m, pose.y_m, radius, window)
         return window
 

@@ -79,7 +79,9 @@ class ObstacleWindow:
 
     @classmethod
     def around(cls, snapshot: MapSnapshot, x_m: float, y_m: float, radius_m: float,
-               unknown_is_obstacle: bool = False, use_points: bool = True) -> "ObstacleWindow":
+               unknown_is_obstacle: bool = False, use_points: bool = True,
+               body: tuple[float, float, float] | None = None) -> "ObstacleWindow":
+        # body: (half length, half width, yaw) of a rectangle round (x_m, y_m) whose returns are no obstacle
         """The window of cells within ``radius_m`` (a square). With ``use_points`` and the snapshot's ``hits``,
         the returns replace the cells they explain: a cell holding a measured point, or the point the grid marked
         for it, is no longer a square; every cell holding measured points (of the newest revolution that put
@@ -99,9 +101,15 @@ class ObstacleWindow:
         ox, oy = geo.origin_x_m + x0 * res, geo.origin_y_m + y0 * res
         start = np.zeros(size * size + 1, dtype=np.int64)
         uv = np.empty((len(hits), 2))
+        inside = None
+        if body is not None and len(hits):
+            a, b, yaw = body
+            dx, dy = hits.xy_m[:, 0] - x_m, hits.xy_m[:, 1] - y_m
+            c, s = math.cos(yaw), math.sin(yaw)
+            inside = (np.abs(c * dx + s * dy) < a) & (np.abs(-s * dx + c * dy) < b)
         _build_window(snapshot.tri, snapshot.cost, y0, x0, bool(unknown_is_obstacle), np.float32(res), occ, cost,
                       nxt, dist, hits.xy_m, hits.mark_xy_m, hits.rev, hits.last_look, ox, oy, res, start, uv,
-                      float(hits.support_m), int(hits.support_points))
+                      float(hits.support_m), int(hits.support_points), inside)
         return cls(occ=occ, dist_m=dist, origin_x_m=ox, origin_y_m=oy, resolution_m=res, next_occ=nxt, cost=cost,
                    point_start=start, point_uv=uv[:start[-1]])
 

@@ -19,7 +19,7 @@ UNKNOWN_COST = 255       # MapSnapshot.cost of an unknown cell (the map stage's 
 
 @numba.njit(cache=True, nogil=True)
 def _build_window(tri, cost_src, y0, x0, unknown_is_obstacle, res32, occ, cost, nxt, dist, hxy, hmark, hrev, hlast,
-                  ox, oy, res, start, uv, support_m=0.0, support_points=0):  # pragma: no cover - compiled
+                  ox, oy, res, start, uv, support_m=0.0, support_points=0, inside=None):  # pragma: no cover
     """One pass for ``ObstacleWindow.around``: the crop of ``tri`` (cells beyond the map free, or occupied with
     ``unknown_is_obstacle``) as 0/1 ``occ``, the cost crop (UNKNOWN_COST beyond the map), the points that replace
     the cells they explain (``start``/``uv``, see ``around``: per cell, the newest revolution's points and every
@@ -52,10 +52,17 @@ def _build_window(tri, cost_src, y0, x0, unknown_is_obstacle, res32, occ, cost, 
                 cell[k] = iy * w + ix
         if support_points > 0:
             _supported(tri, y0, x0, w, h, cell, hxy, hmark, hrev, hlast, support_m, support_points)
+        own = cell.copy()
+        if inside is not None:
+            for k in range(n):
+                if inside[k] and cell[k] != -2:
+                    cell[k] = -3                         # inside the body: explains cells, is no obstacle
         for k in range(n):
             c = cell[k]
             if c == -2:
                 continue                                 # an outlier: it explains no cell
+            if c == -3 and own[k] >= 0:
+                explained[own[k]] = 1
             ix = int(math.floor((hmark[k, 0] - ox) / res))
             iy = int(math.floor((hmark[k, 1] - oy) / res))
             if 0 <= ix < w and 0 <= iy < h:
