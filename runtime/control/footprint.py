@@ -81,12 +81,13 @@ class ObstacleWindow:
     def around(cls, snapshot: MapSnapshot, x_m: float, y_m: float, radius_m: float,
                unknown_is_obstacle: bool = False, use_points: bool = True,
                body: tuple[float, float, float] | None = None) -> "ObstacleWindow":
-        # body: (half length, half width, yaw) of a rectangle round (x_m, y_m) whose returns are no obstacle
         """The window of cells within ``radius_m`` (a square). With ``use_points`` and the snapshot's ``hits``,
         the returns replace the cells they explain: a cell holding a measured point, or the point the grid marked
         for it, is no longer a square; every cell holding measured points (of the newest revolution that put
         points there, and any point no later revolution could see: mapping/hits.py's ``last_look``) is those
-        points. Cells no return explains (beyond the points' memory, unknown) stay squares."""
+        points. Cells no return explains (beyond the points' memory, unknown) stay squares. ``body`` (half length,
+        half width, yaw): returns inside that rectangle round (x_m, y_m) are no obstacle (they still explain their
+        cells): the robot cannot stand in a wall it does not touch."""
         geo = snapshot.geometry
         res = geo.resolution_m
         r = int(math.ceil(radius_m / res)) + 1

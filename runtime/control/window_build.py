@@ -52,7 +52,7 @@ def _build_window(tri, cost_src, y0, x0, unknown_is_obstacle, res32, occ, cost, 
                 cell[k] = iy * w + ix
         if support_points > 0:
             _supported(tri, y0, x0, w, h, cell, hxy, hmark, hrev, hlast, support_m, support_points)
-        own = cell.copy()
+        own = cell.copy() if inside is not None else cell      # each return's own cell, before the marks below
         if inside is not None:
             for k in range(n):
                 if inside[k] and cell[k] != -2:

@@ -5,8 +5,8 @@ real robot needs around it.
   (every reachable one blacklisted, visited or rejected), the same without the denoising opening (a frontier one
   cell wide along a rotated wall or at the end of a fan of beams is what the opening removes first: on two dev
   maps that ended exploration at 33 % and 44 % with ``no_frontier``; the end of a corridor's narrow passable
-  channel, ``_stages``), and then the fallback on every free cell (``narrow_fallback``; pockets behind openings narrower than the robot,
-  looked at from a reachable cell).
+  channel, ``_stages``), and then the fallback on every free cell (``narrow_fallback``; pockets behind openings
+  narrower than the robot, looked at from a reachable cell).
 - Blacklist: a goal reported ``failed`` (the planner/controller could not get there) excludes every candidate
   within ``blacklist_radius_m``. A ``preempted`` goal is never a failure. A ``reached`` goal marks its
   surroundings visited (``visited_radius_m``): a frontier still there is a pocket the sensor cannot see from

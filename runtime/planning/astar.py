@@ -173,14 +173,12 @@ class AStarPlanner:
                          config.heuristic_weight * (1.0 + TIE_BREAK))
         self._run_bounded(search, expired, cells)
         path_cells = search.cells()
-        tight = door_cells(path_cells, lethal, cost, config.prune_keep_cost, config.door_keep_cost)
-        kept = (kernels.prune_kept(path_cells, lethal, cost, lut, tight) if config.prune
-                else np.arange(len(path_cells)))
-        vertices = path_cells[kept]
-        entries: list = []
+        vertices, entries = path_cells, []
         if config.prune:
-            vertices, entries = lead_ins_and_entries(vertices, tight[kept], lethal, cost, lut, config.lead_in_m,
-                                                     geo.resolution_m)
+            tight = door_cells(path_cells, lethal, cost, config.prune_keep_cost, config.door_keep_cost)
+            kept = kernels.prune_kept(path_cells, lethal, cost, lut, tight)
+            vertices, entries = lead_ins_and_entries(path_cells[kept], tight[kept], lethal, cost, lut,
+                                                     config.lead_in_m, geo.resolution_m)
         path = _to_path(snapshot, vertices, len(path_cells), start_xy, goal_xy, search, s_cell != search_start)
         path.extra["entries"] = tuple(
             (geo.origin_x_m + (p[1] + 0.5) * geo.resolution_m, geo.origin_y_m + (p[0] + 0.5) * geo.resolution_m,

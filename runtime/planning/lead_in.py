@@ -52,15 +52,8 @@ def door_cells(cells: np.ndarray, lethal: np.ndarray, cost: np.ndarray, keep_cos
     c = cost[cells[:, 0], cells[:, 1]]
     deep = c >= keep_cost
     door = deep.copy()
-    h, w = lethal.shape
     for i in np.nonzero((c >= door_cost) & ~deep)[0]:
-        iy, ix = int(cells[i, 0]), int(cells[i, 1])
-        y0, y1 = max(iy - radius_cells, 0), min(iy + radius_cells + 1, h)
-        x0, x1 = max(ix - radius_cells, 0), min(ix + radius_cells + 1, w)
-        ys, xs = np.nonzero(lethal[y0:y1, x0:x1])
-        if ys.size < 2:
-            continue
-        v = np.column_stack((ys + (y0 - iy), xs + (x0 - ix))).astype(np.float64)
+        v = _lethal_near(lethal, cells[i], radius_cells) - cells[i]
         d = np.hypot(v[:, 0], v[:, 1])
         keep = (d > 0) & (d <= radius_cells)
         if keep.sum() < 2:
