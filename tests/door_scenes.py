@@ -1,11 +1,13 @@
-"""Door scenes for closed-loop tests: two rooms joined by a door, and a 1.0 m corridor with a door in its side wall.
+"""Door scenes for closed-loop tests: two rooms joined by a door, the same with the door in the rooms' corner (its
+jamb flush with their common side wall), and a 1.0 m corridor with a door in its side wall.
 
 The truth is drawn at ``TRUTH_RES_M`` (1 cm), so a door's effective width -- the widest disc that passes, measured
 to the occupied cell edges of the truth -- is exactly ``width_m`` for every width of the 0.60-0.80 m sweep in 2 cm
 steps, while the runtime maps at 5 cm. The runtime's odom grid is the start pose's, so two knobs place the door
 against it: ``angle_deg`` turns the start heading (every wall then lies at that angle to the odom grid) and
 ``offset_m`` shifts the start along both axes (the jambs then fall at another sub-cell position). The robot's
-start faces the door (two rooms) or runs along the corridor (side door), rotated by ``angle_deg`` off that.
+start faces the door's wall (two rooms, corner door) or runs along the corridor (side door), rotated by
+``angle_deg`` off that.
 """
 from __future__ import annotations
 
@@ -20,7 +22,7 @@ from runtime.mapping.mapio import FREE, OCCUPIED, save_map
 
 TRUTH_RES_M = 0.01
 WALL_M = 0.15                  # thickness of the wall holding the door
-Layout = Literal["two_rooms", "side_door"]
+Layout = Literal["two_rooms", "side_door", "corner_door"]
 
 
 @dataclass(frozen=True)
@@ -37,13 +39,13 @@ class DoorScene:
         return f"{self.layout}_w{self.width_m:.2f}_a{self.angle_deg:g}_o{self.offset_m:.3f}"
 
     def far_side(self, x_m: float, y_m: float) -> bool:
-        if self.layout == "two_rooms":
+        if self.layout in ("two_rooms", "corner_door"):
             return x_m > 4.1 + WALL_M + 0.6
         return y_m > 1.1 + WALL_M + 0.6
 
     def write(self, directory: Path) -> Path:
         """Write the map (PNG + YAML with its start pose); returns the YAML path."""
-        img, start = (_two_rooms if self.layout == "two_rooms" else _side_door)(self.width_m)
+        img, start = _LAYOUTS[self.layout](self.width_m)
         yaw = start[2] + math.radians(self.angle_deg)
         pose = [round(start[0] + self.offset_m, 4), round(start[1] + self.offset_m, 4), round(yaw, 6)]
         return save_map(directory / f"{self.name}.yaml", img, TRUTH_RES_M, extra={"start": pose})
@@ -85,6 +87,21 @@ def _side_door(width_m: float) -> tuple[np.ndarray, tuple[float, float, float]]:
     c.free(2.5, 1.1 + WALL_M, 5.5, 7.25)
     c.free(4.0 - width_m / 2, 1.0, 4.0 + width_m / 2, 1.1 + WALL_M + 0.1)
     return c.img, (1.0, 0.6, 0.0)
+
+
+def _corner_door(width_m: float) -> tuple[np.ndarray, tuple[float, float, float]]:
+    """The two rooms, with the door in the corner: its lower jamb is the rooms' common lower wall (y = 0.1), one
+    straight face through both rooms, as where a door sits beside a room's side wall (he_1605d751's top room).
+    The robot must run along that wall with a few centimetres to spare for the last body length before the
+    door, where it cannot turn in place."""
+    c = _Canvas(10.35, 4.2)
+    c.free(0.1, 0.1, 4.1, 4.1)
+    c.free(4.1 + WALL_M, 0.1, 10.25, 4.1)
+    c.free(4.0, 0.1, 4.4, 0.1 + width_m)
+    return c.img, (2.0, 2.1, 0.0)
+
+
+_LAYOUTS = {"two_rooms": _two_rooms, "side_door": _side_door, "corner_door": _corner_door}
 
 
 def widths_m(lo_m: float = 0.60, hi_m: float = 0.80, step_m: float = 0.02) -> list[float]:

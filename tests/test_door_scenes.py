@@ -63,14 +63,14 @@ def test_off_a_corridor_the_robot_stops_on_the_door_axis_and_turns_before_it_dri
     assert result.runtime.autonomy.entry.entries_done >= 1
 
 
-@pytest.mark.parametrize("layout", ["two_rooms", "side_door"])
+@pytest.mark.parametrize("layout", ["two_rooms", "side_door", "corner_door"])
 @pytest.mark.parametrize("width_m", [0.60, 0.67, 0.80])
 def test_the_door_is_exactly_as_wide_as_asked_in_the_truth(tmp_path, layout, width_m):
     """The effective width (free run across the door, to the occupied cells' edges) is the scene's width."""
     scene = DoorScene(layout, width_m, angle_deg=20.0, offset_m=0.013)
     truth = load_map(scene.write(tmp_path))
     free = truth.tri == FREE
-    if layout == "two_rooms":            # the wall is at x in [4.1, 4.25]: its middle column
+    if layout != "side_door":            # the wall is at x in [4.1, 4.25]: its middle column
         line = free[:, truth.cell_of(4.17, 2.1)[1]]
     else:                                # the wall is at y in [1.1, 1.25]: its middle row
         line = free[truth.cell_of(4.0, 1.17)[0], :]
@@ -128,3 +128,18 @@ def test_on_a_5_cm_map_a_065_m_corridor_is_closed_to_the_ceiling_and_a_070_m_one
     reach = reachable_centres(truth, passable_clearance_m(RobotGeometry(), 0.02))
     assert reach[truth.cell_of(1.0, 2.275)]
     assert bool(reach[47, 40]) is open_
+
+
+@pytest.mark.parametrize("scene", [
+    DoorScene("corner_door", 0.70, 10.0),            # was 68.5 s and 6 recoveries (the axis 18 degrees off)
+    DoorScene("corner_door", 0.70, 0.0, 0.025),      # was 45.6 s and 3 recoveries (a stop where it cannot turn)
+], ids=lambda s: s.name)
+def test_a_corner_door_is_driven_through_along_its_wall_without_a_recovery(tmp_path, scene):
+    """A door whose jamb is flush with the rooms' side wall (he_1605d751's top room): 0.35 m from that wall on the
+    door's axis the robot can turn nowhere, so the lead-in is a long straight run along it and no entry stops the
+    robot there (planning/lead_in.py)."""
+    result = drive(scene, tmp_path, max_sim_s=60.0)
+    assert result.collisions == 0
+    times = [t for t, x, y in result.trajectory[:, :3] if scene.far_side(x, y)]
+    assert times and times[0] <= 30.0, (result.termination, result.runtime.autonomy.recoveries)
+    assert result.runtime.autonomy.recoveries <= 1

@@ -1,5 +1,5 @@
 """The whole door sweep (slow): widths 0.60-0.80 m in 2 cm steps x angles 0/10/27/45 deg x two sub-cell offsets x
-both layouts, closed loop (lock-step, scan2d, sensor noise on, frontier, seed 3). Writes the table the issue asks
+the three layouts, closed loop (lock-step, scan2d, sensor noise on, frontier, seed 3). Writes the table the issue asks
 for to ``out/door_sweep/`` (``runs.csv``: one row per scene; ``table.md``: per layout and angle the narrowest
 width passed at both offsets, and the refusal times of the doors narrower than the padded body).
 
@@ -26,7 +26,7 @@ from runtime.settings import Settings
 
 OUT = Path(__file__).resolve().parents[1] / "out" / "door_sweep"
 PADDED_BODY_M = 0.62
-LAYOUTS = os.environ.get("DOOR_SWEEP_LAYOUTS", "two_rooms,side_door").split(",")
+LAYOUTS = os.environ.get("DOOR_SWEEP_LAYOUTS", "two_rooms,side_door,corner_door").split(",")
 ANGLES = [float(a) for a in os.environ.get("DOOR_SWEEP_ANGLES", "0,10,27,45").split(",")]
 OFFSETS = (0.0, 0.025)
 

@@ -20,14 +20,19 @@ then the largest clearance from lethal cells up to ``CLEARANCE_CAP_CELLS`` (wher
 is taken, the nearest ``lead_m`` among equals: a side door off a 1.0 m corridor gets its lead point within a cell
 or two of the corridor's centre line, where the robot can turn the 90 degrees in place, not 12 cm past it, where
 it cannot (nor, from one replan to the next, on either side of it as the tight run's first cell moves). With no
-clear length the path is left as it was. Each tight run's entry (``lead_ins_and_entries``: that point, or the
-point ``lead_m`` out on the axis where the path is on it already, and the axis) is where the controller stops and
-turns before it drives in (control/entry.py).
+clear length the path is left as it was. Where no length in that range has cost 0 (a door beside a wall that runs
+on along its axis, as a jamb flush with a room's side wall: 0.35 m from it on a 0.70 m door's axis the robot can
+turn in place nowhere), the lead is the longest clear one up to ``LONG_LEAD`` times ``lead_m``, no costlier: a
+straight run for DWA to line up on. Each tight run's entry (``lead_ins_and_entries``: that point, or the point
+``lead_m`` out on the axis where the path is on it already, and the axis) is where the controller stops and turns
+before it drives in (control/entry.py) -- only where that point has cost 0: elsewhere the turn is blocked and the
+stop was a stall.
 """
 from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 
 from . import kernels
@@ -35,6 +40,9 @@ from . import kernels
 WALL_RADIUS_M = 0.8         # the walls within this of an opening give its axis (``opening_axis``)
 LEAD_RANGE = (0.5, 1.5)     # lead lengths tried, times lead_m, a cell apart: the cheapest wins, then the one
                             # farthest from lethal cells, then the nearest lead_m
+LONG_LEAD = 3.0             # where no lead point in LEAD_RANGE has cost 0 (the robot cannot turn in place there),
+                            # the longest clear lead up to this, times lead_m
+SQUARE_PEAK = 1.6           # walls that meet square: the best angle bunches their edges this much more than most
 CLEARANCE_CAP_CELLS = 4.0   # ... farther than this (0.2 m at 5 cm: ~0.5 m from a wall, where the robot may
                             # turn in place) counts the same: a longer lead is a longer path
 
@@ -109,10 +117,50 @@ def opening_axis(lethal: np.ndarray, cells: np.ndarray, radius_cells: float) -> 
     centred = pts - pts.mean(axis=0)
     _, sv, vt = np.linalg.svd(centred, full_matrices=False)
     if sv[0] < 1.5 * sv[1]:
-        return rough                                    # clutter, not a wall
-    along, normal = vt[0], np.array([-vt[0][1], vt[0][0]])
+        along = _square_walls(lethal, centre, radius_cells)     # not one line: a corner's two walls?
+        if along is None:
+            return rough                                # clutter, not walls
+    else:
+        along = vt[0]
+    normal = np.array([-along[1], along[0]])
     axis = along if abs(float(along @ rough)) >= abs(float(normal @ rough)) else normal
     return axis if float(axis @ rough) >= 0 else -axis
+
+
+def _square_walls(lethal: np.ndarray, centre: np.ndarray, radius_cells: float) -> np.ndarray | None:
+    """The walls' direction (dy, dx), modulo 90 degrees, round ``centre``: where they meet square, as a door's
+    wall and the room's side wall that its jamb is flush with (an L the line fit reads as clutter, and the search's
+    staircase then gave an axis 18 degrees off). The angle at which the lethal cells' edge cells, projected on it
+    and on its normal, bunch most (the sum of squared counts per cell-wide bin), searched in 2 degree steps, then
+    a quarter degree (the middle of the best); None where the best angle bunches them less than ``SQUARE_PEAK``
+    times the median angle's (round clutter). On an L of walls at 0-88 degrees to the grid it is within 2
+    degrees."""
+    r = int(math.ceil(radius_cells))
+    y0, x0 = max(int(centre[0]) - r, 0), max(int(centre[1]) - r, 0)
+    patch = lethal[y0:int(centre[0]) + r + 1, x0:int(centre[1]) + r + 1]
+    inner = cv2.erode(patch.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE)
+    pts = np.argwhere(patch & ~inner.astype(bool)).astype(np.float64) + (y0, x0)
+    pts = pts[((pts - centre) ** 2).sum(axis=1) <= radius_cells ** 2]
+    if len(pts) < 8:
+        return None
+    coarse = np.radians(np.arange(0.0, 90.0, 2.0))
+    scores = np.array([_bunching(pts, phi) for phi in coarse])
+    if scores.max() < SQUARE_PEAK * float(np.median(scores)):
+        return None
+    fine = coarse[int(scores.argmax())] + np.radians(np.arange(-2.0, 2.01, 0.25))
+    fine_scores = np.array([_bunching(pts, f) for f in fine])
+    phi = float(fine[fine_scores >= fine_scores.max()].mean())    # the middle of a tie: bins are a cell wide
+    return np.array([math.sin(phi), math.cos(phi)])
+
+
+def _bunching(pts: np.ndarray, phi: float) -> float:
+    """Sum of squared counts of the points (iy, ix) in cell-wide bins along direction ``phi`` and its normal."""
+    c, s = math.cos(phi), math.sin(phi)
+    total = 0.0
+    for proj in (pts[:, 1] * c + pts[:, 0] * s, pts[:, 0] * c - pts[:, 1] * s):
+        counts = np.bincount(np.rint(proj - proj.min()).astype(np.int64))
+        total += float(counts @ counts)
+    return total
 
 
 def _lethal_near(lethal: np.ndarray, centre: np.ndarray, radius_cells: float) -> np.ndarray:
@@ -161,26 +209,53 @@ def _lead(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, lead_cell
         return None                                     # the path's end itself is on the axis
     if float(np.dot(vertices[k] - vertices[end], axis)) >= 0.9 * lead_cells:
         return None                                     # already straight for long enough
-    h, w = lethal.shape
     e = vertices[end]
-    near_lethal = _lethal_near(lethal, e, LEAD_RANGE[1] * lead_cells + CLEARANCE_CAP_CELLS + 2)
-    best: tuple[tuple, int, int, np.ndarray] | None = None     # ((cost, -clearance, |length - lead|), lo, hi, p)
+    near_lethal = _lethal_near(lethal, e, LONG_LEAD * lead_cells + CLEARANCE_CAP_CELLS + 2)
+    best = None                         # ((cost, -clearance, |length - lead|), lo, hi, p)
     for length in np.arange(LEAD_RANGE[0] * lead_cells, LEAD_RANGE[1] * lead_cells + 1e-9, 1.0):
-        p = e + axis * length
-        if not (0 <= p[0] <= h - 1 and 0 <= p[1] <= w - 1):
-            continue
-        a = end + step                                  # the anchor: the first vertex out beyond the lead point
-        while 0 <= a < n and float(np.dot(vertices[a] - e, axis)) < length:
-            a += step
-        if not 0 <= a < n:
-            continue                                    # the robot (or the goal) is nearer than that: no room
-        if _clear(lethal, cost, lut, e, p, max_mult) and _clear(lethal, cost, lut, p, vertices[a], max_mult):
-            lo, hi = (a + 1, end) if step < 0 else (end + 1, a)
-            clearance = _clearance(near_lethal, p, CLEARANCE_CAP_CELLS)
-            rank = (int(cost[int(round(p[0])), int(round(p[1]))]), -clearance, abs(length - lead_cells))
+        found = _lead_at(vertices, end, step, axis, length, lethal, cost, lut, max_mult)
+        if found is not None:
+            lo, hi, p, p_cost = found
+            rank = (p_cost, -_clearance(near_lethal, p, CLEARANCE_CAP_CELLS), abs(length - lead_cells))
             if best is None or rank < best[0]:
                 best = (rank, lo, hi, p)
+    if best is not None and best[0][0] > 0:
+        # no point in the usual range where the robot may turn in place: a door beside a wall that runs on along
+        # its axis (a jamb flush with a room's side wall): the longest straight run, no costlier, up to
+        # LONG_LEAD, for DWA to line up on before the door
+        for length in np.arange(LONG_LEAD * lead_cells, LEAD_RANGE[1] * lead_cells, -1.0):
+            found = _lead_at(vertices, end, step, axis, length, lethal, cost, lut, max_mult)
+            if found is not None and found[3] <= best[0][0]:
+                return found[:3]
     return None if best is None else best[1:]
+
+
+def _cost_at(cost: np.ndarray, p: np.ndarray) -> int:
+    """The cost byte of the cell nearest ``p`` (cell coordinates), 254 off the grid."""
+    iy, ix = int(round(p[0])), int(round(p[1]))
+    if not (0 <= iy < cost.shape[0] and 0 <= ix < cost.shape[1]):
+        return 254
+    return int(cost[iy, ix])
+
+
+def _lead_at(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, length: float, lethal, cost, lut,
+             max_mult: float) -> tuple[int, int, np.ndarray, int] | None:
+    """(lo, hi, point, the point's cost byte) for a lead of ``length`` cells, or None where it does not fit: off
+    the grid, no vertex of the path out beyond it, or a new segment not clear."""
+    h, w = lethal.shape
+    n, e = len(vertices), vertices[end]
+    p = e + axis * length
+    if not (0 <= p[0] <= h - 1 and 0 <= p[1] <= w - 1):
+        return None
+    a = end + step                                  # the anchor: the first vertex out beyond the lead point
+    while 0 <= a < n and float(np.dot(vertices[a] - e, axis)) < length:
+        a += step
+    if not 0 <= a < n:
+        return None                                 # the robot (or the goal) is nearer than that: no room
+    if not (_clear(lethal, cost, lut, e, p, max_mult) and _clear(lethal, cost, lut, p, vertices[a], max_mult)):
+        return None
+    lo, hi = (a + 1, end) if step < 0 else (end + 1, a)
+    return lo, hi, p, _cost_at(cost, p)
 
 
 def add_lead_ins(vertices: np.ndarray, tight: np.ndarray, lethal: np.ndarray, cost: np.ndarray, lut: np.ndarray,
@@ -212,7 +287,10 @@ def lead_ins_and_entries(vertices: np.ndarray, tight: np.ndarray, lethal: np.nda
         back = -opening_axis(lethal, run[:axis_cells], radius)
         on = opening_axis(lethal, run[-axis_cells:], radius)
         lead_in = _lead(out, first, -1, back, lead_cells, lethal, cost, lut, max_mult)
-        entries.append((lead_in[2] if lead_in is not None else out[first] + back * lead_cells, -back))
+        point = lead_in[2] if lead_in is not None else out[first] + back * lead_cells
+        if _cost_at(cost, point) == 0:       # the robot may turn in place there (cost 0: beyond the circumscribed
+            entries.append((point, -back))  # radius); elsewhere a stop to turn is a stop to stall
+
         for edit in (lead_in, _lead(out, last, +1, on, lead_cells, lethal, cost, lut, max_mult)):
             if edit is not None and (not edits or edit[0] >= edits[-1][1]):
                 edits.append(edit)
