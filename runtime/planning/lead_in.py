@@ -210,7 +210,7 @@ def _lead(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, lead_cell
     if float(np.dot(vertices[k] - vertices[end], axis)) >= 0.9 * lead_cells:
         return None                                     # already straight for long enough
     e = vertices[end]
-    near_lethal = _lethal_near(lethal, e, LONG_LEAD * lead_cells + CLEARANCE_CAP_CELLS + 2)
+    near_lethal = _lethal_near(lethal, e, LEAD_RANGE[1] * lead_cells + CLEARANCE_CAP_CELLS + 2)
     best = None                         # ((cost, -clearance, |length - lead|), lo, hi, p)
     for length in np.arange(LEAD_RANGE[0] * lead_cells, LEAD_RANGE[1] * lead_cells + 1e-9, 1.0):
         found = _lead_at(vertices, end, step, axis, length, lethal, cost, lut, max_mult)
