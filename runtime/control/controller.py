@@ -48,9 +48,9 @@ COLLISION = "collision"
 ROTATION_BLOCKED = "rotation_blocked"
 START_IN_COLLISION = "start_in_collision"
 WINDOW_MARGIN_M = 0.3       # the obstacle window reaches this much farther than a cycle needs, to be reused
-INSIDE_MARGIN_M = 0.01      # returns deeper than this inside the body at the window's pose are no obstacle (an outlier: the
-                            # robot cannot stand in a wall it does not touch; one such return shrank the whole
-                            # footprint through the padding ladder, dm_train_img_1605_c10)
+INSIDE_MARGIN_M = 0.01      # returns deeper than this inside the body at the window's pose are no obstacle (an
+                            # outlier: the robot cannot stand in a wall it does not touch; one such return shrank
+                            # the whole footprint through the padding ladder, dm_train_img_1605_c10)
 
 
 @dataclass(frozen=True)

@@ -135,9 +135,7 @@ def _square_walls(lethal: np.ndarray, centre: np.ndarray, radius_cells: float) -
     a quarter degree (the middle of the best); None where the best angle bunches them less than ``SQUARE_PEAK``
     times the median angle's (round clutter). On an L of walls at 0-88 degrees to the grid it is within 2
     degrees."""
-    r = int(math.ceil(radius_cells))
-    y0, x0 = max(int(centre[0]) - r, 0), max(int(centre[1]) - r, 0)
-    patch = lethal[y0:int(centre[0]) + r + 1, x0:int(centre[1]) + r + 1]
+    patch, y0, x0 = _lethal_window(lethal, centre, radius_cells)
     inner = cv2.erode(patch.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE)
     pts = np.argwhere(patch & ~inner.astype(bool)).astype(np.float64) + (y0, x0)
     pts = pts[((pts - centre) ** 2).sum(axis=1) <= radius_cells ** 2]
@@ -165,10 +163,16 @@ def _bunching(pts: np.ndarray, phi: float) -> float:
 
 def _lethal_near(lethal: np.ndarray, centre: np.ndarray, radius_cells: float) -> np.ndarray:
     """(n, 2) float cell coordinates of the lethal cells within a square of ``radius_cells`` around ``centre``."""
+    patch, y0, x0 = _lethal_window(lethal, centre, radius_cells)
+    iy, ix = np.nonzero(patch)
+    return np.column_stack((iy + y0, ix + x0)).astype(np.float64)
+
+
+def _lethal_window(lethal: np.ndarray, centre: np.ndarray, radius_cells: float) -> tuple[np.ndarray, int, int]:
+    """The crop of ``lethal`` within a square of ``radius_cells`` around ``centre``, and its first row and column."""
     r = int(math.ceil(radius_cells))
     y0, x0 = max(int(centre[0]) - r, 0), max(int(centre[1]) - r, 0)
-    iy, ix = np.nonzero(lethal[y0:int(centre[0]) + r + 1, x0:int(centre[1]) + r + 1])
-    return np.column_stack((iy + y0, ix + x0)).astype(np.float64)
+    return lethal[y0:int(centre[0]) + r + 1, x0:int(centre[1]) + r + 1], y0, x0
 
 
 def _clearance(cells: np.ndarray, p: np.ndarray, cap_cells: float) -> float:
@@ -290,7 +294,6 @@ def lead_ins_and_entries(vertices: np.ndarray, tight: np.ndarray, lethal: np.nda
         point = lead_in[2] if lead_in is not None else out[first] + back * lead_cells
         if _cost_at(cost, point) == 0:       # the robot may turn in place there (cost 0: beyond the circumscribed
             entries.append((point, -back))  # radius); elsewhere a stop to turn is a stop to stall
-
         for edit in (lead_in, _lead(out, last, +1, on, lead_cells, lethal, cost, lut, max_mult)):
             if edit is not None and (not edits or edit[0] >= edits[-1][1]):
                 edits.append(edit)
