@@ -8,7 +8,7 @@ import pytest
 
 from runtime.config import ConfigError, from_dict
 from runtime.control import ControllerConfig, velocity_window
-from runtime.control.dwa import TrajectoryGenerator, sample_velocities
+from runtime.control.dwa import TrajectoryGenerator, sample_velocities, sample_velocities_reference
 from runtime.control.local_path import LocalPath, resample
 from runtime.messages import Pose2D
 from runtime.robot import RobotGeometry
@@ -46,6 +46,26 @@ def test_samples_cover_the_window_add_straight_and_current_but_never_stop():
     assert np.any((v == 0.0) & (om != 0.0))                   # rotation in place
     assert np.any((v > 0.0) & (om == 0.0))                    # straight ahead
     assert v.max() == pytest.approx(w.v_max_mps) and om.min() == pytest.approx(w.omega_min_radps)
+
+
+def test_fine_omega_adds_gentle_turns_beside_the_current_one_and_nothing_outside_the_window():
+    """Driving straight along a wall, the grid's smallest turn is 0.21 rad/s; the fine samples add 0.07 and 0.14
+    either side of the current omega (so, inside the window, it adds exactly those), compiled as in numpy."""
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        v0, w0 = rng.uniform(-0.3, 1.0), rng.choice([0.0, rng.uniform(-1.5, 1.5)])
+        w = velocity_window(ROBOT, v0, w0, 0.5)
+        plain = sample_velocities(w, 9, 15, (v0, w0))
+        v, om = sample_velocities(w, 9, 15, (v0, w0), (0.07, 0.14))
+        assert all(np.array_equal(a, b) for a, b in zip((v, om), sample_velocities_reference(w, 9, 15, (v0, w0),
+                                                                                             (0.07, 0.14))))
+        assert all(w.contains(a, b) for a, b in zip(v, om))
+        extra = {x for x in (w0 - 0.14, w0 - 0.07, w0 + 0.07, w0 + 0.14)
+                 if w.omega_min_radps <= x <= w.omega_max_radps} - set(np.unique(plain[1]).tolist())
+        assert set(np.unique(om).tolist()) - set(np.unique(plain[1]).tolist()) == extra
+    straight = velocity_window(ROBOT, 0.3, 0.0, 0.5)
+    om = np.unique(sample_velocities(straight, 9, 15, (0.3, 0.0), (0.07, 0.14))[1])
+    assert np.min(np.abs(om[om != 0.0])) == pytest.approx(0.07)
 
 
 @pytest.mark.parametrize("v,omega", [(0.8, 0.0), (0.5, 1.2), (-0.2, -0.7), (0.0, 1.5), (0.6, 1e-9)])
@@ -105,3 +125,7 @@ def test_controller_config_from_toml_tables():
         from_dict(ControllerConfig, {"clearance": {"comfort_m": "far"}})
     with pytest.raises(ConfigError, match="v_samples"):
         from_dict(ControllerConfig, {"v_samples": 1})
+    assert from_dict(ControllerConfig, {"fine_omega_radps": [0.05]}).fine_omega_radps == (0.05,)
+    assert from_dict(ControllerConfig, {"fine_omega_radps": []}).fine_omega_radps == ()
+    with pytest.raises(ConfigError, match="fine_omega_radps"):
+        from_dict(ControllerConfig, {"fine_omega_radps": [0.1, -0.1]})

@@ -45,6 +45,28 @@ def test_at_the_entry_point_the_robot_turns_onto_the_axis_then_drives_the_whole_
     assert step.phase == "" and step.path is path and entry.entries_done == 1
 
 
+def test_an_approach_stuck_a_few_cm_short_of_the_point_turns_there():
+    """A non-holonomic robot 6 cm beside the point may creep at it for ever (side door 0.76 m: 1 cm a second, 4
+    recoveries, 32 s). Within settle_m, having moved under settle_move_m and turned under settle_turn_rad for
+    settle_s, it counts as arrived. A robot turning in place there (to back onto the point) is not stuck."""
+    cfg = EntryConfig()
+    entry, path = DoorEntry(), side_door_path()
+    assert entry.step(path, Pose2D(0.0, 2.0, 0.0, 0.0), now=0.0).phase == APPROACH
+    x = 3.0 - cfg.settle_m + 0.04                                 # 6 cm short, on the corridor's line
+    for k in range(5):                                            # turning in place 0.3 rad every 0.5 s
+        assert entry.step(path, Pose2D(1.0 + 0.5 * k, x, 0.0, 0.3 * k), now=1.0 + 0.5 * k).phase == APPROACH
+    t = 3.0
+    for k in range(4):                                            # creeping 5 mm every 0.5 s, not turning
+        assert entry.step(path, Pose2D(t + 0.5 * k, x + 0.005 * k, 0.0, 1.2), now=t + 0.5 * k).phase == APPROACH
+    step = entry.step(path, Pose2D(t + 2.0, x + 0.019, 0.0, 1.2), now=t + 2.0)
+    assert step.phase == ALIGN and step.turn_to_yaw_rad == pytest.approx(math.pi / 2)
+    again = DoorEntry()
+    again.step(path, Pose2D(0.0, 2.0, 0.0, 0.0), now=0.0)
+    again.step(path, Pose2D(1.0, x, 0.0, 0.0), now=1.0)
+    assert again.step(path, Pose2D(2.0, 2.8, 0.0, 0.0), now=2.0).phase == APPROACH      # 20 cm: out again
+    assert again.step(path, Pose2D(3.5, x, 0.0, 0.0), now=3.5).phase == APPROACH        # the clock restarts
+
+
 def test_a_replanned_path_through_the_same_door_does_not_stop_the_robot_again():
     entry = DoorEntry()
     entry.step(side_door_path(), Pose2D(0.0, 2.0, 0.0, 0.0), now=0.0)
@@ -75,6 +97,8 @@ def test_an_entry_that_takes_too_long_is_given_up():
 def test_the_entry_config_is_validated():
     with pytest.raises(ValueError, match="reach_m"):
         EntryConfig(reach_m=0.0)
+    with pytest.raises(ValueError, match="settle_s"):
+        EntryConfig(settle_s=0.0)
 
 
 def corridor(width_cells: int = 20) -> np.ndarray:

@@ -143,3 +143,31 @@ def test_a_corner_door_is_driven_through_along_its_wall_without_a_recovery(tmp_p
     times = [t for t, x, y in result.trajectory[:, :3] if scene.far_side(x, y)]
     assert times and times[0] <= 30.0, (result.termination, result.runtime.autonomy.recoveries)
     assert result.runtime.autonomy.recoveries <= 1
+
+
+@pytest.mark.parametrize("scene", [
+    DoorScene("corner_door", 0.70, 45.0, 0.025),     # without them: 15 recoveries, never through in 120 s
+    DoorScene("corner_door", 0.70, 27.0),            # 65.3 s, 5 recoveries
+    DoorScene("corner_door", 0.68, 0.0, 0.025),      # 69.3 s, 6 recoveries
+], ids=lambda s: s.name)
+def test_past_a_corner_door_gentle_arcs_leave_the_wall_without_a_recovery(tmp_path, scene):
+    """Through a corner door the robot runs a few centimetres from the wall, and the grid's smallest turn
+    (0.21 rad/s) swings its rear corner into it: it could only drive straight on, or stop. The fine omega samples
+    (ControllerConfig.fine_omega_radps, 0.07 and 0.14 rad/s either side of the current turn rate) are the
+    2-4 m radius arcs that leave the wall. The numbers beside each scene are with fine_omega_radps = ()."""
+    result = drive(scene, tmp_path, max_sim_s=40.0)
+    assert result.collisions == 0
+    times = [t for t, x, y in result.trajectory[:, :3] if scene.far_side(x, y)]
+    assert times and times[0] <= 30.0, (result.termination, result.runtime.autonomy.recoveries)
+    assert result.runtime.autonomy.recoveries == 0
+
+
+def test_a_door_is_not_refused_on_a_jamb_seen_only_from_behind(tmp_path):
+    """side_door 0.66 m at 10 deg: the robot, turning below the door, saw the right jamb's inner face from
+    behind; its cell, a square no return explained, cut the passage check's band three replans in a row and the
+    door was refused for the run (4 goals failed at once, 8.7 s). The check now takes such a cell as its centre."""
+    scene = DoorScene("side_door", 0.66, 10.0)
+    result = drive(scene, tmp_path, max_sim_s=40.0)
+    refusals = [e for e in result.runtime.events if e.kind == "gap_too_narrow"]
+    assert result.collisions == 0 and not refusals
+    assert through(scene, result), (result.termination, dict(result.runtime.autonomy.outcomes))

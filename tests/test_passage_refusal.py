@@ -44,6 +44,39 @@ def test_a_door_narrower_than_the_disc_is_a_barrier_at_the_door_and_a_wider_one_
     assert find_barrier(wall_with_door(14), straight, 1.5, 2.5, RADIUS_M) is None  # 0.70 m
 
 
+def test_a_square_no_return_explains_counts_as_its_centre_so_a_doubt_of_half_a_cell_refuses_nothing():
+    """check_path's window: a jamb cell seen from behind is a square up to half a cell into the door; a door
+    refused on it stays refused for the run. As centre points, the 0.60 m door of squares measures 0.65 m (one
+    cell more) and passes the disc; a 0.50 m one is still a barrier; cells with points keep them."""
+    straight = np.array([[1.5, 2.5], [4.0, 2.5]])
+    squares = wall_with_door(12)
+    centres = squares.unexplained_as_centres()
+    assert len(squares.point_uv) == 0 and len(centres.point_uv) == int(squares.occ.sum())
+    uv = centres.point_uv
+    assert np.all(uv - np.floor(uv) == 0.5)                                        # each at its cell's centre
+    assert find_barrier(squares, straight, 1.5, 2.5, RADIUS_M) is not None
+    assert find_barrier(centres, straight, 1.5, 2.5, RADIUS_M) is None
+    assert find_barrier(wall_with_door(10).unexplained_as_centres(), straight, 1.5, 2.5, RADIUS_M) is not None
+    assert centres.unexplained_as_centres() is centres                             # nothing left to replace
+    start = centres.point_start
+    occupied = np.flatnonzero(centres.occ.ravel())
+    assert np.all(start[occupied + 1] - start[occupied] == 1) and start[-1] == len(occupied)
+
+
+def test_measured_points_stay_where_they_are_beside_the_added_centres():
+    occ = np.zeros((3, 4), np.uint8)
+    occ[0, 1] = occ[1, 2] = occ[2, 0] = 1                   # cells 1, 6 and 8; cell 6 holds two measured points
+    start = np.zeros(13, np.int64)
+    start[7:] = 2
+    pts = np.array([[2.1, 1.2], [2.9, 1.8]])
+    window = ObstacleWindow(occ=occ, dist_m=np.zeros(occ.shape, np.float32), origin_x_m=0.0, origin_y_m=0.0,
+                            resolution_m=0.05, point_start=start, point_uv=pts)
+    got = window.unexplained_as_centres()
+    cells = {c: got.point_uv[got.point_start[c]:got.point_start[c + 1]].tolist() for c in range(12)}
+    assert cells[1] == [[1.5, 0.5]] and cells[6] == pts.tolist() and cells[8] == [[0.5, 2.5]]
+    assert sum(len(v) for v in cells.values()) == 4
+
+
 def test_a_path_a_few_cm_off_the_doors_middle_and_a_sharp_turn_into_it_still_pass():
     window = wall_with_door(14)
     assert find_barrier(window, np.array([[1.5, 2.45], [4.0, 2.45]]), 1.5, 2.45, RADIUS_M) is None

@@ -26,6 +26,10 @@ class ControllerConfig:
     v_samples: int = 9                  # across the target window, plus 0 and the current v when inside it;
                                         # 9 x 15 drove the 15-map check as well as 11 x 21 at 0.7x the cost
     omega_samples: int = 15
+    fine_omega_radps: tuple[float, ...] = (0.07, 0.14)   # extra targets at the current omega +- each: the grid's
+                                        # step is 0.21 rad/s, and from omega = 0 at 0.3 m/s that first arc swings
+                                        # the rear corner 3 cm towards a wall 4 cm away; these allow the 2-4 m
+                                        # radius arcs that leave a wall the robot drives along (a corner door)
     sample_spacing_m: float = 0.0       # max footprint-corner travel between collision samples; 0 = map resolution
     footprint_padding_m: float = 0.02   # added to each side of the 0.612 x 0.580 m rectangle
     padding_step_m: float = 0.01        # the ladder of paddings tried at the current pose when it touches
@@ -55,6 +59,8 @@ class ControllerConfig:
             positive(name, getattr(self, name))
         if self.v_samples < 2 or self.omega_samples < 2:
             raise ValueError("v_samples and omega_samples must be >= 2")
+        if not all(f > 0 for f in self.fine_omega_radps):
+            raise ValueError(f"fine_omega_radps must be > 0 (got {self.fine_omega_radps})")
         if self.sample_spacing_m < 0 or self.footprint_padding_m < 0 or self.in_place_v_mps < 0:
             raise ValueError("sample_spacing_m, footprint_padding_m and in_place_v_mps must be >= 0")
         positive("padding_step_m", self.padding_step_m)

@@ -156,7 +156,7 @@ class DwaController:
         cfg = self.config
         window = velocity_window(self.robot, v0, w0, cfg.control_period_s)
         targets = velocity_window(self.robot, v0, w0, max(cfg.target_window_s, cfg.control_period_s))
-        v, w = sample_velocities(targets, cfg.v_samples, cfg.omega_samples, (v0, w0))
+        v, w = sample_velocities(targets, cfg.v_samples, cfg.omega_samples, (v0, w0), cfg.fine_omega_radps)
         spacing = cfg.sample_spacing_m or snapshot.geometry.resolution_m
         gen = RampedTrajectoryGenerator(self.robot, cfg.horizon_s, spacing)
         rollouts = gen.rollouts(pose, (v0, w0), v, w)

@@ -50,20 +50,26 @@ def velocity_window(robot: RobotGeometry, v_mps: float, omega_radps: float, dt_s
 ZERO_SNAP = 1e-9          # a sample this close to 0 is 0: linspace leaves 1e-17 residues that are "moving"
 
 
-def _axis(lo: float, hi: float, n: int, current: float) -> np.ndarray:
+def _axis(lo: float, hi: float, n: int, current: float, fine: tuple[float, ...] = ()) -> np.ndarray:
     values = [lo + (hi - lo) * k / (n - 1) for k in range(n)]       # linspace, without its call overhead
+    values += [x for f in fine for x in (current - f, current + f) if lo <= x <= hi]
     values += [x for x in (0.0, current) if lo <= x <= hi]
     return np.unique(np.array([0.0 if abs(x) < ZERO_SNAP else x for x in values]))
 
 
 @numba.njit(cache=True, nogil=True)
-def _axis_compiled(lo, hi, n, current):  # pragma: no cover - compiled
+def _axis_compiled(lo, hi, n, current, fine):  # pragma: no cover - compiled
     """``_axis`` for finite inputs: the same sums and quotients, sorted and de-duplicated."""
-    values = np.empty(n + 2)
+    values = np.empty(n + 2 + 2 * fine.size)
     m = 0
     for k in range(n):
         values[m] = lo + (hi - lo) * k / (n - 1)
         m += 1
+    for f in fine:
+        for x in (current - f, current + f):
+            if lo <= x <= hi:
+                values[m] = x
+                m += 1
     if lo <= 0.0 <= hi:
         values[m] = 0.0
         m += 1
@@ -77,9 +83,9 @@ def _axis_compiled(lo, hi, n, current):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _grid(v_lo, v_hi, n_v, v_now, w_lo, w_hi, n_w, w_now):  # pragma: no cover - compiled
-    vs = _axis_compiled(v_lo, v_hi, n_v, v_now)
-    ws = _axis_compiled(w_lo, w_hi, n_w, w_now)
+def _grid(v_lo, v_hi, n_v, v_now, w_lo, w_hi, n_w, w_now, w_fine):  # pragma: no cover - compiled
+    vs = _axis_compiled(v_lo, v_hi, n_v, v_now, np.empty(0))
+    ws = _axis_compiled(w_lo, w_hi, n_w, w_now, w_fine)
     v = np.empty(vs.size * ws.size)
     w = np.empty(vs.size * ws.size)
     m = 0
@@ -92,24 +98,26 @@ def _grid(v_lo, v_hi, n_v, v_now, w_lo, w_hi, n_w, w_now):  # pragma: no cover -
     return v[:m].copy(), w[:m].copy()
 
 
-def sample_velocities(window: VelocityWindow, n_v: int, n_omega: int, current: tuple[float, float]
-                      ) -> tuple[np.ndarray, np.ndarray]:
+def sample_velocities(window: VelocityWindow, n_v: int, n_omega: int, current: tuple[float, float],
+                      fine_omega: tuple[float, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
     """A grid over the window; exact 0 (straight, rotate in place) and the current velocity are added when inside
-    it, so holding course is always a candidate. Standing still is not a candidate: it is what the controller
+    it, so holding course is always a candidate, and so is the current omega +- each of ``fine_omega`` (gentle
+    changes of course finer than the grid's step). Standing still is not a candidate: it is what the controller
     does when no trajectory is legal, and it must say so (NoLegalTrajectory) rather than "choose" it. Candidates
     are v-major (the order of ``meshgrid(vs, ws, indexing="ij").ravel()``)."""
     args = (window.v_min_mps, window.v_max_mps, window.omega_min_radps, window.omega_max_radps, *current)
     if all(math.isfinite(x) for x in args):
         return _grid(float(window.v_min_mps), float(window.v_max_mps), int(n_v), float(current[0]),
-                     float(window.omega_min_radps), float(window.omega_max_radps), int(n_omega), float(current[1]))
-    return sample_velocities_reference(window, n_v, n_omega, current)
+                     float(window.omega_min_radps), float(window.omega_max_radps), int(n_omega), float(current[1]),
+                     np.array(fine_omega, dtype=np.float64))
+    return sample_velocities_reference(window, n_v, n_omega, current, fine_omega)
 
 
-def sample_velocities_reference(window: VelocityWindow, n_v: int, n_omega: int, current: tuple[float, float]
-                                ) -> tuple[np.ndarray, np.ndarray]:
+def sample_velocities_reference(window: VelocityWindow, n_v: int, n_omega: int, current: tuple[float, float],
+                                fine_omega: tuple[float, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
     """``sample_velocities`` in numpy (any input, NaN included; the compiled grid must equal it)."""
     vs = _axis(window.v_min_mps, window.v_max_mps, n_v, current[0])
-    ws = _axis(window.omega_min_radps, window.omega_max_radps, n_omega, current[1])
+    ws = _axis(window.omega_min_radps, window.omega_max_radps, n_omega, current[1], fine_omega)
     v, w = np.meshgrid(vs, ws, indexing="ij")
     v, w = v.ravel(), w.ravel()
     moving = (v != 0.0) | (w != 0.0)

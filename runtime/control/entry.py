@@ -43,6 +43,12 @@ class EntryConfig:
     reach_m: float = 0.025         # the approach ends this close to the entry point (5 cm: the robot stalled
                                    # nose-in 4.4 cm off a 0.66 m door's middle)
     align_rad: float = 0.05        # ... and the turn once the robot faces the axis this closely
+    settle_m: float = 0.10         # ... or once it is this close and stuck: it moved less than
+    settle_move_m: float = 0.02    # this and turned less than
+    settle_turn_rad: float = 0.2   # this in
+    settle_s: float = 2.0          # this long. A non-holonomic robot a few cm beside or past the point may not
+                                   # reach it (side door 0.76 m: it crept 1 cm a second 6 cm short, 4 recoveries);
+                                   # one turning in place to back onto it is not stuck
     on_path_m: float = 0.10        # an entry counts only this close to the path (the planner's are on it)
     ahead_m: float = 1.5           # ... and only this close to the robot (farther, the map may still change)
     same_m: float = 0.25           # a later path's entry this close to a finished one is the same door
@@ -58,8 +64,9 @@ class EntryConfig:
     side_points: int = 3           # the k-th nearest on each side is its face
 
     def __post_init__(self) -> None:
-        for name in ("reach_m", "align_rad", "on_path_m", "ahead_m", "same_m", "leave_m", "lane_m", "pass_rad",
-                     "past_m", "max_s", "memory_s", "near_m", "far_m", "half_width_m"):
+        for name in ("reach_m", "align_rad", "settle_m", "settle_move_m", "settle_turn_rad", "settle_s", "on_path_m",
+                     "ahead_m", "same_m", "leave_m", "lane_m", "pass_rad", "past_m", "max_s", "memory_s", "near_m",
+                     "far_m", "half_width_m"):
             positive(name, getattr(self, name))
         if self.side_points < 1 or self.far_m <= self.near_m:
             raise ValueError("side_points must be >= 1 and far_m > near_m")
@@ -87,6 +94,7 @@ class DoorEntry:
         self._active: tuple[float, float, float] | None = None
         self._phase = APPROACH
         self._since = 0.0
+        self._settle: Pose2D | None = None        # within settle_m: where (and when) the robot last moved
         self._now = 0.0
         self._cache: tuple | None = None
 
@@ -105,7 +113,7 @@ class DoorEntry:
             return EntryStep(path)
         x, y, yaw = entry
         c = self.config
-        if self._phase == APPROACH and math.hypot(pose.x_m - x, pose.y_m - y) <= c.reach_m:
+        if self._phase == APPROACH and self._arrived(pose, math.hypot(pose.x_m - x, pose.y_m - y), now):
             self._phase = ALIGN
         if self._phase == ALIGN:
             if abs(wrap_angle(pose.yaw_rad - yaw)) <= c.align_rad or \
@@ -114,6 +122,20 @@ class DoorEntry:
                 return EntryStep(path)
             return EntryStep(path, turn_to_yaw_rad=yaw, phase=ALIGN)
         return EntryStep(self._cut(path, APPROACH), tolerance_m=c.reach_m, phase=APPROACH)
+
+    def _arrived(self, pose: Pose2D, distance_m: float, now: float) -> bool:
+        """Within ``reach_m`` of the point, or within ``settle_m`` of it and stuck for ``settle_s``."""
+        c, ref = self.config, self._settle
+        if distance_m <= c.reach_m:
+            return True
+        if distance_m > c.settle_m:
+            self._settle = None
+            return False
+        if ref is None or math.hypot(pose.x_m - ref.x_m, pose.y_m - ref.y_m) > c.settle_move_m or \
+                abs(wrap_angle(pose.yaw_rad - ref.yaw_rad)) > c.settle_turn_rad:
+            self._settle = Pose2D(now, pose.x_m, pose.y_m, pose.yaw_rad)
+            return False
+        return now - ref.stamp_s >= c.settle_s
 
     def _cut(self, path: Path, phase: str) -> Path:
         """The path up to the entry point, kept while the path and the entry are the same (the controller
@@ -161,6 +183,7 @@ class DoorEntry:
             if math.hypot(e[0] - pose.x_m, e[1] - pose.y_m) > c.ahead_m or _distance_to(path, e) > c.on_path_m:
                 continue
             self._active, self._phase, self._since = e, APPROACH, now
+            self._settle = None
             return e
         return None
 

@@ -114,6 +114,28 @@ class ObstacleWindow:
         return cls(occ=occ, dist_m=dist, origin_x_m=ox, origin_y_m=oy, resolution_m=res, next_occ=nxt, cost=cost,
                    point_start=start, point_uv=uv[:start[-1]])
 
+    def unexplained_as_centres(self) -> "ObstacleWindow":
+        """This window with each occupied cell that no return explains (a square) replaced by one point at its
+        centre: the benefit of the doubt, half a cell, for a test that refuses only on what was measured
+        (control/passage.py). The distance transform stays: it bounds the points as it bounded the squares."""
+        counts = np.diff(self.point_start)
+        added = (self.occ.ravel() != 0) & (counts == 0)
+        if not added.any():
+            return self
+        before = np.cumsum(added) - added                       # points added in the cells before each cell
+        start = self.point_start.copy()
+        start[1:] += np.cumsum(added)
+        uv = np.empty((start[-1], 2))
+        cell_of_point = np.repeat(np.arange(counts.size), counts)
+        uv[np.arange(len(self.point_uv)) + before[cell_of_point]] = self.point_uv
+        cells = np.flatnonzero(added)
+        w = self.occ.shape[1]
+        uv[start[cells], 0] = cells % w + 0.5
+        uv[start[cells], 1] = cells // w + 0.5
+        return ObstacleWindow(occ=self.occ, dist_m=self.dist_m, origin_x_m=self.origin_x_m,
+                              origin_y_m=self.origin_y_m, resolution_m=self.resolution_m, next_occ=self.next_occ,
+                              cost=self.cost, point_start=start, point_uv=uv)
+
     def distance_at(self, x_m: float, y_m: float) -> float:
         """The distance transform at the cell holding the point (FAR_M beyond the window)."""
         ix = int(math.floor((x_m - self.origin_x_m) / self.resolution_m))

@@ -141,9 +141,12 @@ def check_path(snapshot: MapSnapshot, path_xy_m: np.ndarray, x_m: float, y_m: fl
                config: PassageConfig = PassageConfig(), unknown_is_obstacle: bool = False,
                stop_short_m: float = 0.0) -> Barrier | None:
     """``find_barrier`` on the controller's obstacle model around the robot, counting only barriers within
-    ``near_m`` of it."""
+    ``near_m`` of it. Cells no return explains count as their centre point, not their square: a jamb seen from
+    behind (its face hidden) is a square up to half a cell into the door, and a door refused on that doubt stays
+    refused for the run (side door 0.66 m at 10 deg: the right jamb's square cut the band three replans in a
+    row while the robot turned below the door)."""
     reach = config.ahead_m + radius_m + config.slack_m + 2 * snapshot.geometry.resolution_m
-    window = ObstacleWindow.around(snapshot, x_m, y_m, reach, unknown_is_obstacle)
+    window = ObstacleWindow.around(snapshot, x_m, y_m, reach, unknown_is_obstacle).unexplained_as_centres()
     barrier = find_barrier(window, path_xy_m, x_m, y_m, radius_m, config, stop_short_m)
     if barrier is None or math.hypot(barrier.x_m - x_m, barrier.y_m - y_m) > config.near_m:
         return None
