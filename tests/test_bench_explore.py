@@ -3,7 +3,13 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -98,3 +104,57 @@ def test_bench_explore_rejects_bad_requests(cli, tmp_path):
     line = assert_clean_error(cli("bench", "explore", "--maps", str(DEMO), "--explorer", "frontier",
                                   "--out", str(tmp_path / "o"), "--config", str(bad)))
     assert "mapping.resolution_m" in line
+
+
+def _children(pid: int) -> list[int]:
+    """The live processes whose parent is ``pid`` (from /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_a_sweep_stopped_by_sigterm_takes_its_workers_with_it(tmp_path):
+    """SIGTERM to ``bench explore --jobs 2`` (timeout, systemd, kill) used to end the parent alone: its two
+    workers ran on for minutes, writing into the folder a --resume would read. Now they end with it."""
+    env = dict(os.environ)
+    env.pop("HEXPLORE_DEBUG", None)
+    workers: list[int] = []
+    proc = subprocess.Popen([sys.executable, "-m", "runtime.cli", "bench", "explore", "--maps", str(DEMO),
+                             "--explorer", "frontier", "--explorer", "nearest", "--out", str(tmp_path / "out"),
+                             "--sensor", "scan2d", "--max-sim-s", "600", "--jobs", "2"],
+                            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120.0
+        while time.monotonic() < deadline and len(workers) < 3 and proc.poll() is None:   # 2 workers + the tracker
+            time.sleep(0.2)
+            workers = _children(proc.pid)
+        assert len(workers) >= 3, workers
+        time.sleep(3.0)                                       # the workers are in their runs
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline and any(_alive(p) for p in workers):
+        time.sleep(0.1)
+    left = [p for p in workers if _alive(p)]
+    for p in left:                                            # this test's own strays, by pid
+        os.kill(p, signal.SIGKILL)
+    assert proc.returncode == 130, err[-500:]
+    assert "stopped with 0 of 2 runs done; --resume continues" in err and "Traceback" not in err
+    assert not left

@@ -15,8 +15,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import contextlib
 import multiprocessing as mp
+import signal
 import sys
+import threading
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -68,10 +71,7 @@ def run_bench(maps: list[Path], explorers: list[str], args, config_path: Path | 
         for m, e in todo:
             results.append(_report(_one(m, e, opts), progress))
     elif todo:
-        with ProcessPoolExecutor(max_workers=args.jobs, mp_context=mp.get_context("spawn")) as pool:
-            futures = [pool.submit(_one, m, e, opts) for m, e in todo]
-            for fut in as_completed(futures):
-                results.append(_report(fut.result(), progress))
+        _run_pool(todo, opts, args.jobs, progress, results)
     order = {(Path(m).stem, e): k for k, (m, e) in enumerate(jobs)}
     results.sort(key=lambda r: order.get(_key(r), 0))
     curves = {f"{r['summary']['map']}/{r['summary']['explorer']}": [tuple(p) for p in r["curve"]]
@@ -84,6 +84,44 @@ def run_bench(maps: list[Path], explorers: list[str], args, config_path: Path | 
         raise CliError(f"{len(failed)} of {len(jobs)} runs failed (first: {failed[0]['map']}/"
                        f"{failed[0]['explorer']}: {failed[0]['error']})")
     return [r["summary"] for r in results]
+
+
+def _run_pool(todo: list[tuple[str, str]], opts: dict, jobs: int, progress, results: list[dict]) -> None:
+    """The runs in ``jobs`` worker processes. Stopped (Ctrl-C, or SIGTERM from ``timeout``, systemd or kill), the
+    workers are terminated with it: left running, they went on for minutes, burning the cores and writing into
+    the ``--out`` a ``--resume`` would read at the same time."""
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"))
+    try:
+        with _sigterm_raises():
+            futures = [pool.submit(_one, m, e, opts) for m, e in todo]
+            for fut in as_completed(futures):
+                results.append(_report(fut.result(), progress))
+    except BaseException:
+        workers = list(getattr(pool, "_processes", {}).values())    # the executor offers no public handle
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in workers:
+            proc.terminate()
+        for proc in workers:
+            proc.join(timeout=5.0)
+        print(f"bench explore: stopped with {len(results)} of {progress.total} runs done; --resume continues",
+              file=sys.stderr, flush=True)
+        raise
+    pool.shutdown()
+
+
+@contextlib.contextmanager
+def _sigterm_raises():
+    """SIGTERM as KeyboardInterrupt while the pool runs (the main thread only: a signal handler lives there)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+    before = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, before)
 
 
 RESULT_OPTIONS = ("seed", "localization", "max_distance", "max_sim_s", "target", "slip", "mode", "sensor", "speed")
