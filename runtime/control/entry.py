@@ -9,7 +9,8 @@ the same at each entry point the planner names (``Path.extra["entries"]``: x, y 
 opening):
 
 1. approach: the controller is given the path only up to the entry point, with a tight goal tolerance
-   (``reach_m``), so it slows and stops on the axis instead of cutting the corner;
+   (``reach_m``), so it slows and stops on the axis instead of cutting the corner (or, stuck within ``settle_m``
+   of the point for ``settle_s``, where it is: a non-holonomic robot beside the point may never reach it);
 2. align: it turns in place (``DwaController.rotate_in_place``, where the circumscribed circle is clear) until
    it faces the axis within ``align_rad``;
 3. then the path as usual. An entry is finished once aligned, once the robot is past its point along the axis,
