@@ -25,6 +25,12 @@ occupied in the grid, so it stayed). The padding ladder, never letting the robot
 every rollout 2 cm inside the rectangle, and the body's corner swung onto the wall's tip at 0.6 m/s (2 contacts).
 Fixed in control/controller.py + footprint.py: returns more than 1 cm inside the body at the window's pose are no
 obstacle (the robot cannot stand in a wall it does not touch); they still explain their cells.
+
+dm_train_img_3064_s80, ``frontier``, ``scan2d``, seed 7 (found with the fine omega samples, 3bd9d4e): at 78.7 s
+the pose touched at zero padding, so the rollouts were checked on a body shrunk 1 cm; DWA accelerated out along
+the wall to 0.7 m/s at 1.0 rad/s and the body's corner swung onto it at 79.1 s (5 contacts, odometry drift
+1.3 m, coverage 0.875). Fixed in control/controller.py: there, targets moving the footprint faster than
+``inside_padding_speed_mps`` (0.3 m/s) are vetoed (``too_fast_inside_padding``).
 """
 from __future__ import annotations
 
@@ -43,6 +49,7 @@ from runtime.mapping.snapshot import FREE, GridGeometry, MapSnapshot
 
 MAP = Path(__file__).resolve().parents[1] / "drivers" / "sim" / "maps" / "dm_train_img_1605_c10.yaml"
 CORNER_MAP = Path(__file__).resolve().parent / "fixtures" / "maps" / "dm_train_img_2450.yaml"
+WALL_MAP = Path(__file__).resolve().parent / "fixtures" / "maps" / "dm_train_img_3064_s80.yaml"
 BOX = BlindRegion((-0.36, 0.36), (-0.34, 0.34), 0.3, 0.306, 0.29)
 
 
@@ -236,3 +243,13 @@ def test_a_return_inside_the_body_is_no_obstacle_but_one_at_its_edge_is():
     assert pose_collides(window, 1.0, 1.0, 0.0, 0.306, 0.31)              # ... the one 0.5 cm past the side stays
     plain = ObstacleWindow.around(snap, 1.0, 1.0, 0.8)
     assert pose_collides(plain, 1.0, 1.0, 0.0, 0.306, 0.29)               # without the body it is an obstacle
+
+
+# ---------------------------------------------------------------- out of a wall's padding (dm_train_img_3064_s80)
+def test_frontier_scan2d_seed7_leaves_a_walls_padding_slowly_and_without_contact():
+    """First contact was at 79.1 s, 0.4 s after the pose touched at zero padding."""
+    settings, sim = consistent(*load_config(None), "scan2d")
+    spec = RunSpec(map_yaml=WALL_MAP, explorer="frontier", seed=7, max_sim_s=90.0)
+    result = LockstepSim(spec, settings, sim).run()
+    assert result.world.collisions == [] and result.collisions == 0
+    assert result.odometry_drift_m < 0.05

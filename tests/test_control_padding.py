@@ -134,3 +134,23 @@ def test_padding_ladder_is_nominal_first_and_bounded_by_the_escape_depth():
     assert ControllerConfig(escape_depth_m=0.0).padding_levels_m()[-1] == 0.0
     with pytest.raises(ValueError):
         ControllerConfig(padding_step_m=0.0)
+
+
+def test_where_the_pose_touches_at_zero_padding_only_slow_targets_are_legal():
+    """dm_train_img_3064_s80 (frontier, scan2d, seed 7): the pose touched at zero padding, so the rollouts were
+    checked on a body shrunk 1 cm, and DWA accelerated out along the wall at 0.7 m/s and 1.0 rad/s: the body's
+    corner swung onto it (5 contacts). There, a target may move the footprint at most inside_padding_speed_mps."""
+    tri = np.full((60, 120), FREE, np.uint8)
+    tri[40:, :] = OCCUPIED                                   # a wall face at y = 2.0
+    pose = Pose2D(0.0, 2.0, 2.0 - B + 0.005, 0.0)             # driving along it, its side 5 mm into the face
+    path = Path(stamp_s=0.0, xy_m=np.array([[2.0, 1.6], [5.0, 1.6]]))
+    cfg = ControllerConfig()
+    _, dbg = DwaController(ROBOT, cfg).step(snap(tri), pose, (0.5, 0.0), path, now=0.0)
+    assert dbg.padding_m is not None and dbg.padding_m < 0.0
+    legal = dbg.veto_code == 0
+    speed = np.abs(dbg.v_mps) + np.abs(dbg.omega_radps) * ROBOT.circumscribed_radius_m
+    assert legal.any() and speed[legal].max() <= cfg.inside_padding_speed_mps + 1e-9
+    assert dbg.veto_tally.get("too_fast_inside_padding", 0) > 0
+    clear = Pose2D(0.0, 2.0, 1.5, 0.0)                        # 21 cm from the wall: any speed
+    _, free = DwaController(ROBOT, cfg).step(snap(tri), clear, (0.5, 0.0), path, now=0.0)
+    assert free.padding_m == cfg.footprint_padding_m and "too_fast_inside_padding" not in free.veto_tally

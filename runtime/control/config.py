@@ -36,6 +36,8 @@ class ControllerConfig:
     squeeze_padding_m: float = 0.01     # where the cheapest legal target at this cycle's padding is a creep,
                                         # the rollouts are checked again at this padding (the passage check's
                                         # margin_m), the nominal padding beyond it a cost (controller.py, step 6)
+    inside_padding_speed_mps: float = 0.3   # where the pose touches at zero padding, targets moving the footprint
+                                        # faster than this (|v| + |omega| x circumscribed radius) are vetoed
     creep_m: float = 0.05               # a target moving the footprint less than this in the horizon is a creep
     escape_depth_m: float = 0.05        # how far (one cell) a map obstacle may overlap the true rectangle at the
                                         # current pose and the robot still drive out; deeper = start_in_collision
@@ -67,6 +69,7 @@ class ControllerConfig:
         if not self.squeeze_padding_m >= -self.escape_depth_m:       # at or above the padding: never squeezes
             raise ValueError(f"squeeze_padding_m must be >= -escape_depth_m (got {self.squeeze_padding_m})")
         positive("creep_m", self.creep_m)
+        positive("inside_padding_speed_mps", self.inside_padding_speed_mps)
         if self.escape_depth_m < 0:
             raise ValueError(f"escape_depth_m must be >= 0 (got {self.escape_depth_m})")
 

@@ -47,6 +47,7 @@ from .ramp import RampedTrajectoryGenerator
 COLLISION = "collision"
 ROTATION_BLOCKED = "rotation_blocked"
 START_IN_COLLISION = "start_in_collision"
+TOO_FAST_INSIDE_PADDING = "too_fast_inside_padding"
 WINDOW_MARGIN_M = 0.3       # the obstacle window reaches this much farther than a cycle needs, to be reused
 INSIDE_MARGIN_M = 0.01      # returns deeper than this inside the body at the window's pose are no obstacle (an
                             # outlier: the robot cannot stand in a wall it does not touch; one such return shrank
@@ -126,7 +127,8 @@ class DwaController:
                         PaddingEscapeCritic(config.padding_escape)]
         pad = config.footprint_padding_m
         self.padding_levels_m = config.padding_levels_m()
-        self.veto_names = ("", COLLISION, ROTATION_BLOCKED, START_IN_COLLISION) + tuple(c.name for c in self.critics)
+        self.veto_names = ("", COLLISION, ROTATION_BLOCKED, START_IN_COLLISION, TOO_FAST_INSIDE_PADDING) + \
+            tuple(c.name for c in self.critics)
         self._dense: tuple[Path, DensePath] | None = None      # the resampled path, kept while it is the same
         self._window: tuple | None = None                       # (snapshot, x, y, radius, ObstacleWindow)
         self.half_length_m = 0.5 * robot.length_m + pad       # nominal padded half-extents
@@ -223,16 +225,26 @@ class DwaController:
             veto[:] = 3
         else:
             veto[self._rotation_blocked(obstacles, pose, velocity, rollouts, pad, veto == 0)] = 2
+            if pad < 0.0:
+                veto[(veto == 0) & self._too_fast(rollouts)] = 4
         ctx = self._context(snapshot, pose, velocity, path, rollouts, scan, obstacles, pad, veto == 0, now)
         total = np.zeros(n)
         scaled: dict[str, np.ndarray] = {}
-        for code, critic in enumerate(self.critics, start=4):
+        for code, critic in enumerate(self.critics, start=5):
             result = critic.evaluate(ctx)
             scaled[critic.name] = critic.scale * result.cost
             total += scaled[critic.name]
             if result.veto is not None:
                 veto[(veto == 0) & result.veto] = code
         return scan, veto, np.where(veto == 0, total, np.inf), scaled
+
+    def _too_fast(self, rollouts: Rollouts) -> np.ndarray:
+        """Targets whose footprint moves faster than ``inside_padding_speed_mps`` (|v| + |omega| times the
+        circumscribed radius). Checked only where the pose already touches at zero padding: the rollouts are then
+        tested on a rectangle shrunk below the body, so a fast arc may put the body's corner on another obstacle up
+        to that depth (dm_train_img_3064_s80: 0.7 m/s at 1.0 rad/s out of a wall's padding, 5 contacts)."""
+        speed = np.abs(rollouts.v_mps) + np.abs(rollouts.omega_radps) * self.robot.circumscribed_radius_m
+        return speed > self.config.inside_padding_speed_mps
 
     def _creeps(self, veto: np.ndarray, total: np.ndarray, v: np.ndarray, w: np.ndarray) -> bool:
         """The cheapest legal target moves the footprint less than ``creep_m`` over the horizon (|v| + |omega|
