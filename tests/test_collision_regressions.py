@@ -163,11 +163,16 @@ def test_blind_region_is_the_box_and_the_disk_in_the_body_frame(yaw):
 
 
 # ---------------------------------------------------------------- a convex corner's tip (dm_train_img_2450)
+def scan2d_seed7(map_yaml: Path, explorer: str, max_sim_s: float):
+    """A closed-loop run as the bench found the contact (scan2d, seed 7, lock-step), up to a little after it."""
+    settings, sim = consistent(*load_config(None), "scan2d")
+    spec = RunSpec(map_yaml=map_yaml, explorer=explorer, seed=7, max_sim_s=max_sim_s)
+    return LockstepSim(spec, settings, sim).run()
+
+
 def test_nearest_scan2d_seed7_passes_the_convex_corner_without_contact():
     """First contact was at 67.8 s (0.8 m/s towards the corner until 67.5 s)."""
-    settings, sim = consistent(*load_config(None), "scan2d")
-    spec = RunSpec(map_yaml=CORNER_MAP, explorer="nearest", seed=7, max_sim_s=75.0)
-    result = LockstepSim(spec, settings, sim).run()
+    result = scan2d_seed7(CORNER_MAP, "nearest", 75.0)
     assert result.world.collisions == [] and result.collisions == 0
     assert result.odometry_drift_m < 0.05
 
@@ -221,9 +226,7 @@ def test_the_window_keeps_a_convex_corners_tip_but_drops_a_point_short_of_the_fa
 # ---------------------------------------------------------------- a return inside the body (dm_train_img_1605_c10)
 def test_frontier_scan2d_seed7_is_not_led_onto_a_wall_tip_by_a_return_inside_the_body():
     """First contact was at 49.6 s."""
-    settings, sim = consistent(*load_config(None), "scan2d")
-    spec = RunSpec(map_yaml=MAP, explorer="frontier", seed=7, max_sim_s=60.0)
-    result = LockstepSim(spec, settings, sim).run()
+    result = scan2d_seed7(MAP, "frontier", 60.0)
     assert result.world.collisions == [] and result.collisions == 0
 
 
@@ -248,8 +251,6 @@ def test_a_return_inside_the_body_is_no_obstacle_but_one_at_its_edge_is():
 # ---------------------------------------------------------------- out of a wall's padding (dm_train_img_3064_s80)
 def test_frontier_scan2d_seed7_leaves_a_walls_padding_slowly_and_without_contact():
     """First contact was at 79.1 s, 0.4 s after the pose touched at zero padding."""
-    settings, sim = consistent(*load_config(None), "scan2d")
-    spec = RunSpec(map_yaml=WALL_MAP, explorer="frontier", seed=7, max_sim_s=90.0)
-    result = LockstepSim(spec, settings, sim).run()
+    result = scan2d_seed7(WALL_MAP, "frontier", 90.0)
     assert result.world.collisions == [] and result.collisions == 0
     assert result.odometry_drift_m < 0.05
