@@ -13,9 +13,9 @@ changed seed, sensor, budget, config or model is refused rather than mixed in.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
-import contextlib
 import multiprocessing as mp
 import signal
 import sys

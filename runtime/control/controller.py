@@ -243,8 +243,11 @@ class DwaController:
         circumscribed radius). Checked only where the pose already touches at zero padding: the rollouts are then
         tested on a rectangle shrunk below the body, so a fast arc may put the body's corner on another obstacle up
         to that depth (dm_train_img_3064_s80: 0.7 m/s at 1.0 rad/s out of a wall's padding, 5 contacts)."""
-        speed = np.abs(rollouts.v_mps) + np.abs(rollouts.omega_radps) * self.robot.circumscribed_radius_m
-        return speed > self.config.inside_padding_speed_mps
+        return self._footprint_speed(rollouts.v_mps, rollouts.omega_radps) > self.config.inside_padding_speed_mps
+
+    def _footprint_speed(self, v, w):
+        """How fast the footprint's farthest point moves, at most: |v| + |omega| times the circumscribed radius."""
+        return np.abs(v) + np.abs(w) * self.robot.circumscribed_radius_m
 
     def _creeps(self, veto: np.ndarray, total: np.ndarray, v: np.ndarray, w: np.ndarray) -> bool:
         """The cheapest legal target moves the footprint less than ``creep_m`` over the horizon (|v| + |omega|
@@ -254,7 +257,7 @@ class DwaController:
         if not legal.any():
             return False
         best = int(np.argmin(total))
-        reach = (abs(float(v[best])) + abs(float(w[best])) * self.robot.circumscribed_radius_m) * self.config.horizon_s
+        reach = float(self._footprint_speed(v[best], w[best])) * self.config.horizon_s
         return reach < self.config.creep_m
 
     def _obstacles(self, snapshot: MapSnapshot, pose: Pose2D, reach_m: float) -> ObstacleWindow:
