@@ -9,7 +9,9 @@ A goal ends in exactly one way, and the explorer is told which:
 - ``reached``: the robot is within ``goal_tolerance_m``;
 - ``failed``: A* found no path to it, the robot stayed boxed in through ``max_recoveries`` recoveries, or it made
   no progress along the path for ``progress_timeout_s`` (the explorer blacklists it);
-- ``preempted``: the explorer itself chose another goal (never a failure).
+- ``preempted``: the explorer itself chose another goal, or a map update put a goal that had a path into a lethal
+  cell (A*'s ``GoalOccupied`` on a replan: the explorer chooses again on the new map; never a failure). A goal
+  that is occupied at its first plan fails, so a goal re-chosen at the same place cannot repeat this.
 
 Being boxed in or stalled is the robot's problem, not the goal's, so it is not a failure at first (nav2's progress
 checker and recovery behaviours): after ``blocked_cycles_to_recover`` control cycles in a row with no legal DWA
@@ -41,7 +43,7 @@ from .mapping.snapshot import MapSnapshot
 from .mapping.stage import MapStage, MapUpdate
 from .messages import Done, Event, Goal, Path, PlanarScan, Pose2D, Revolution, Severity, VelocityCommand
 from .planning.astar import AStarPlanner
-from .planning.failures import PlanningFailure, StartOccupied
+from .planning.failures import GoalOccupied, PlanningFailure, StartOccupied
 
 
 @dataclass(frozen=True)
@@ -112,6 +114,7 @@ class Autonomy:
         self._events: list[Event] = []
         self.refused_gaps: list[Barrier] = []    # barriers that failed a goal (control/passage.py)
         self._barrier_seen = 0                   # replans in a row that saw one on the current goal's path
+        self._goal_planned = False               # the current goal has had a path
         self._passage_radius_m = disc_radius_m(controller.robot, config.passage)
         self.entry = DoorEntry(config.entry)     # stop and turn onto a tight opening's axis (control/entry.py)
         self._entry_phase = ""
@@ -284,6 +287,7 @@ class Autonomy:
         self._blocked_cycles = 0
         self._recoveries_in_a_row = 0
         self._barrier_seen = 0
+        self._goal_planned = False
         self.recovery.cancel()
         self.controller.reset()
 
@@ -305,6 +309,7 @@ class Autonomy:
         self._last_plan_s = now
         try:
             self.path = self.planner.plan(self.snapshot, (pose.x_m, pose.y_m), (self.goal.x_m, self.goal.y_m))
+            self._goal_planned = True
             return not self._gap_refused(now, pose)
         except StartOccupied as exc:         # where the robot stands, not where it goes: recover, keep the goal
             self.path = None
@@ -312,6 +317,14 @@ class Autonomy:
                 self._event(now, "plan_start_blocked", str(exc))
                 self._recover(now, f"StartOccupied: {exc}")
             return self.goal is not None
+        except GoalOccupied as exc:
+            # A map update moved the wall onto a goal that had a path (dm_train_img_390_s80, nearest: failing it
+            # blacklisted the only frontier region left). Its region may still be open: the explorer chooses again.
+            outcome = "preempted" if self._goal_planned and not self.returning else "failed"
+            self._event(now, "goal_occupied" if outcome == "preempted" else "plan_failed",
+                        f"GoalOccupied: {exc}", Severity.INFO if outcome == "preempted" else Severity.WARNING)
+            self._finish_goal(outcome, now)
+            return False
         except PlanningFailure as exc:
             self._event(now, "plan_failed", f"{type(exc).__name__}: {exc}")
             self._finish_goal("failed", now)

@@ -129,6 +129,45 @@ def test_a_goal_the_explorer_replaces_is_preempted_not_failed():
     assert outcomes[0] == "preempted" and "failed" not in outcomes and aut.outcomes["preempted"] >= 1
 
 
+class SwitchingMap(FixedMap):
+    """A fixed map that becomes another one at ``at_s`` (a map update that moves a wall)."""
+
+    def __init__(self, snapshot: MapSnapshot, later: MapSnapshot, at_s: float) -> None:
+        super().__init__(snapshot)
+        self.later, self.at_s = later, at_s
+
+    def step(self, scan, poses, now: float) -> MapUpdate:
+        if now >= self.at_s:
+            self.snapshot = self.later
+        return super().step(scan, poses, now)
+
+
+def test_a_goal_the_map_puts_in_a_wall_after_it_had_a_path_goes_back_to_the_explorer_not_failed():
+    """dm_train_img_390_s80 (nearest, scan2d, seed 7): a map update turned the goal's cell lethal; failing it
+    blacklisted the only frontier region left (coverage 0.233). Re-chosen at the same place, it fails at once."""
+    tri, walled = room(), room()
+    walled[56:66, 56:66] = OCCUPIED                           # a block over the goal (3.05, 3.05)
+    geometry = GridGeometry(RES, 0.0, 0.0, *tri.shape)
+    first, later = (snapshot_from_tri(t, geometry, (1.2, 1.2), 0.0) for t in (tri, walled))
+    explorer = ScriptedExplorer([(3.05, 3.05), (3.05, 3.05), (1.2, 3.0)])
+    aut = Autonomy(SwitchingMap(first, later, at_s=1.0), explorer, AStarPlanner(), DwaController(), AutonomyConfig())
+    gate, (x, y, yaw), events = CommandGate(ROBOT), (1.2, 1.2, 0.0), []
+    for k in range(1, 600):
+        now = 0.05 * k
+        aut.add_pose(Pose2D(now, x, y, yaw))
+        if k % 2 == 0:
+            aut.add_scan(None, now)
+        cmd = aut.control(now, (gate.v_mps, gate.omega_radps))
+        v, w = gate.limit(cmd.v_mps, cmd.omega_radps, 0.05)
+        x, y, yaw = x + v * 0.05 * math.cos(yaw), y + v * 0.05 * math.sin(yaw), yaw + w * 0.05
+        events += kinds(aut)
+        if aut.done is not None:
+            break
+    assert explorer.reports == [((3.05, 3.05), "preempted"), ((3.05, 3.05), "failed"), ((1.2, 3.0), "reached")]
+    assert "goal_occupied" in events and events.count("plan_failed") == 1
+    assert aut.outcomes == {"preempted": 1, "failed": 1, "reached": 1}
+
+
 def test_corner_inside_the_padding_is_driven_out_not_blacklisted():
     tri = room()
     yaw = -3 * math.pi / 4                       # nosed into the bottom-left corner, the brief's trap

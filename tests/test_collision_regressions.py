@@ -31,6 +31,12 @@ the pose touched at zero padding, so the rollouts were checked on a body shrunk 
 the wall to 0.7 m/s at 1.0 rad/s and the body's corner swung onto it at 79.1 s (5 contacts, odometry drift
 1.3 m, coverage 0.875). Fixed in control/controller.py: there, targets moving the footprint faster than
 ``inside_padding_speed_mps`` (0.3 m/s) are vetoed (``too_fast_inside_padding``).
+
+he_448e9d32c2ac7a1cc43be3ef963b73e8, ``frontier``, ``scan2d``, seed 7 (found on 0d990bb): driving along a wall at
+0.5 m/s, the pose touched at 1 cm padding from 75.5 s, so the rollouts were checked with no margin; at 76.2 s DWA
+turned in at 0.6 m/s, 0.4 rad/s and the body met the wall (4 contacts). With truth localization there is none: the
+odometry was 1.1 cm and 4 mrad off. Fixed in control/config.py: the speed rule holds below ``slow_padding_m``
+(0.01 m), not only below zero.
 """
 from __future__ import annotations
 
@@ -50,6 +56,7 @@ from runtime.mapping.snapshot import FREE, GridGeometry, MapSnapshot
 MAP = Path(__file__).resolve().parents[1] / "drivers" / "sim" / "maps" / "dm_train_img_1605_c10.yaml"
 CORNER_MAP = Path(__file__).resolve().parent / "fixtures" / "maps" / "dm_train_img_2450.yaml"
 WALL_MAP = Path(__file__).resolve().parent / "fixtures" / "maps" / "dm_train_img_3064_s80.yaml"
+ALONG_MAP = Path(__file__).resolve().parent / "fixtures" / "maps" / "he_448e9d32c2ac7a1cc43be3ef963b73e8.yaml"
 BOX = BlindRegion((-0.36, 0.36), (-0.34, 0.34), 0.3, 0.306, 0.29)
 
 
@@ -252,5 +259,13 @@ def test_a_return_inside_the_body_is_no_obstacle_but_one_at_its_edge_is():
 def test_frontier_scan2d_seed7_leaves_a_walls_padding_slowly_and_without_contact():
     """First contact was at 79.1 s, 0.4 s after the pose touched at zero padding."""
     result = scan2d_seed7(WALL_MAP, "frontier", 90.0)
+    assert result.world.collisions == [] and result.collisions == 0
+    assert result.odometry_drift_m < 0.05
+
+
+# ---------------------------------------------------------------- along a wall with no margin (he_448e9d32)
+def test_frontier_scan2d_seed7_drives_along_a_wall_at_no_margin_slowly_and_without_contact():
+    """First contact was at 76.2 s, 0.7 s after the pose touched at 1 cm padding, at 0.6 m/s."""
+    result = scan2d_seed7(ALONG_MAP, "frontier", 85.0)
     assert result.world.collisions == [] and result.collisions == 0
     assert result.odometry_drift_m < 0.05

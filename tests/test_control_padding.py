@@ -136,10 +136,12 @@ def test_padding_ladder_is_nominal_first_and_bounded_by_the_escape_depth():
         ControllerConfig(padding_step_m=0.0)
 
 
-def test_where_the_pose_touches_at_zero_padding_only_slow_targets_are_legal():
+def test_where_the_pose_touches_at_the_slow_padding_only_slow_targets_are_legal():
     """dm_train_img_3064_s80 (frontier, scan2d, seed 7): the pose touched at zero padding, so the rollouts were
     checked on a body shrunk 1 cm, and DWA accelerated out along the wall at 0.7 m/s and 1.0 rad/s: the body's
-    corner swung onto it (5 contacts). There, a target may move the footprint at most inside_padding_speed_mps."""
+    corner swung onto it (5 contacts). he_448e9d32 (the same): it touched at 1 cm, the rollouts had no margin, and
+    0.6 m/s with the odometry 1 cm off met the wall (4 contacts). Below slow_padding_m, a target may move the
+    footprint at most inside_padding_speed_mps."""
     tri = np.full((60, 120), FREE, np.uint8)
     tri[40:, :] = OCCUPIED                                   # a wall face at y = 2.0
     pose = Pose2D(0.0, 2.0, 2.0 - B + 0.005, 0.0)             # driving along it, its side 5 mm into the face
@@ -151,6 +153,17 @@ def test_where_the_pose_touches_at_zero_padding_only_slow_targets_are_legal():
     speed = np.abs(dbg.v_mps) + np.abs(dbg.omega_radps) * ROBOT.circumscribed_radius_m
     assert legal.any() and speed[legal].max() <= cfg.inside_padding_speed_mps + 1e-9
     assert dbg.veto_tally.get("too_fast_inside_padding", 0) > 0
+    near = Pose2D(0.0, 2.0, 2.0 - B - 0.005, 0.0)             # 5 mm from it: no margin left, still slow
+    _, at_zero = DwaController(ROBOT, cfg).step(snap(tri), near, (0.5, 0.0), path, now=0.0)
+    assert at_zero.padding_m == 0.0 < cfg.slow_padding_m
+    legal = at_zero.veto_code == 0
+    speed = np.abs(at_zero.v_mps) + np.abs(at_zero.omega_radps) * ROBOT.circumscribed_radius_m
+    assert legal.any() and speed[legal].max() <= cfg.inside_padding_speed_mps + 1e-9
+    loose = ControllerConfig(slow_padding_m=0.0)                # the rule below zero only: fast again at 5 mm
+    _, fast = DwaController(ROBOT, loose).step(snap(tri), near, (0.5, 0.0), path, now=0.0)
+    assert "too_fast_inside_padding" not in fast.veto_tally
+    assert (np.abs(fast.v_mps) + np.abs(fast.omega_radps) * ROBOT.circumscribed_radius_m)[fast.veto_code == 0].max() \
+        > loose.inside_padding_speed_mps
     clear = Pose2D(0.0, 2.0, 1.5, 0.0)                        # 21 cm from the wall: any speed
     _, free = DwaController(ROBOT, cfg).step(snap(tri), clear, (0.5, 0.0), path, now=0.0)
     assert free.padding_m == cfg.footprint_padding_m and "too_fast_inside_padding" not in free.veto_tally

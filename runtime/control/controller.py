@@ -225,7 +225,7 @@ class DwaController:
             veto[:] = 3
         else:
             veto[self._rotation_blocked(obstacles, pose, velocity, rollouts, pad, veto == 0)] = 2
-            if pad < 0.0:
+            if pad < self.config.slow_padding_m:
                 veto[(veto == 0) & self._too_fast(rollouts)] = 4
         ctx = self._context(snapshot, pose, velocity, path, rollouts, scan, obstacles, pad, veto == 0, now)
         total = np.zeros(n)
@@ -240,9 +240,10 @@ class DwaController:
 
     def _too_fast(self, rollouts: Rollouts) -> np.ndarray:
         """Targets whose footprint moves faster than ``inside_padding_speed_mps`` (|v| + |omega| times the
-        circumscribed radius). Checked only where the pose already touches at zero padding: the rollouts are then
-        tested on a rectangle shrunk below the body, so a fast arc may put the body's corner on another obstacle up
-        to that depth (dm_train_img_3064_s80: 0.7 m/s at 1.0 rad/s out of a wall's padding, 5 contacts)."""
+        circumscribed radius). Checked only where the pose already touches at ``slow_padding_m``: the rollouts are
+        then tested with no margin (or on a rectangle shrunk below the body), so a fast arc puts the body's corner
+        on the wall with the odometry's centimetre of drift (he_448e9d32: 0.5 m/s at zero padding, 4 contacts) or
+        on another obstacle up to that depth (dm_train_img_3064_s80: 0.7 m/s at 1.0 rad/s, 5 contacts)."""
         return self._footprint_speed(rollouts.v_mps, rollouts.omega_radps) > self.config.inside_padding_speed_mps
 
     def _footprint_speed(self, v, w):
