@@ -15,11 +15,12 @@ A goal ends in exactly one way, and the explorer is told which:
 
 Being boxed in or stalled is the robot's problem, not the goal's, so it is not a failure at first (nav2's progress
 checker and recovery behaviours): after ``blocked_cycles_to_recover`` control cycles in a row with no legal DWA
-trajectory, after ``stall_timeout_s`` without progress along the path (DWA creeping nose-first at a wall stub it
-cannot turn beside), or when A* cannot start because the robot stands in the lethal band beyond the planner's
-escape radius, a recovery motion runs (control/recovery.py: back up, arc back, creep forward or spin, whichever is
-clear over its own length and ends farthest from obstacles), then the path is replanned from where the robot got
-to. Only when ``max_recoveries`` of them in a row have brought no progress does the goal fail.
+trajectory, after ``stall_timeout_s`` without progress along the path nor a turn of ``stall_turn_rad`` (DWA
+creeping nose-first at a wall stub it cannot turn beside; a turn onto the path in place is not a stall), or when A*
+cannot start because the robot stands in the lethal band beyond the planner's escape radius, a recovery motion runs
+(control/recovery.py: back up, arc back, creep forward or spin, whichever is clear over its own length and ends
+farthest from obstacles), then the path is replanned from where the robot got to. Only when ``max_recoveries`` of
+them in a row have brought no progress does the goal fail.
 """
 from __future__ import annotations
 
@@ -38,6 +39,7 @@ from .control.local_path import nearest_on_polyline, resample
 from .control.passage import Barrier, PassageConfig, check_path, disc_radius_m, passes_near
 from .control.recovery import Recovery, RecoveryConfig
 from .explore.base import Explorer
+from .frames import wrap_angle
 from .mapping.pose_buffer import PoseBuffer
 from .mapping.snapshot import MapSnapshot
 from .mapping.stage import MapStage, MapUpdate
@@ -57,6 +59,7 @@ class AutonomyConfig:
     blocked_cycles_to_recover: int = 10  # DWA with no legal trajectory this many cycles in a row -> a recovery
     max_recoveries: int = 3            # recoveries in a row without progress in between -> failed
     stall_timeout_s: float = 6.0       # no progress_step_m of progress in this long -> a recovery
+    stall_turn_rad: float = 0.5        # ... nor a turn this far (DWA turning onto the path in place: not a stall)
     max_decisions_per_update: int = 4  # failed goals are re-decided at once, but only this often per scan
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     passage: PassageConfig = field(default_factory=PassageConfig)
@@ -64,7 +67,7 @@ class AutonomyConfig:
 
     def __post_init__(self) -> None:
         for name in ("recheck_period_s", "replan_period_s", "goal_tolerance_m", "progress_timeout_s",
-                     "progress_step_m", "stall_timeout_s"):
+                     "progress_step_m", "stall_timeout_s", "stall_turn_rad"):
             positive(name, getattr(self, name))
         for name in ("blocked_cycles_to_recover", "max_recoveries", "max_decisions_per_update"):
             if getattr(self, name) < 1:
@@ -111,6 +114,7 @@ class Autonomy:
         self.recoveries = 0                      # recovery motions started, over the whole run (telemetry)
         self._recoveries_in_a_row = 0
         self._stall_since = -math.inf
+        self._stall_yaw: float | None = None     # heading when the stall clock last restarted
         self._events: list[Event] = []
         self.refused_gaps: list[Barrier] = []    # barriers that failed a goal (control/passage.py)
         self._barrier_seen = 0                   # replans in a row that saw one on the current goal's path
@@ -193,7 +197,7 @@ class Autonomy:
             if step.turn_to_yaw_rad is not None:
                 command = self.controller.rotate_in_place(self.snapshot, pose, velocity, step.turn_to_yaw_rad, now)
                 if command is not None:
-                    self._stall_since = now      # the turn is the progress (no stall recovery mid-turn)
+                    self._restart_stall(now)     # the turn is the progress (no stall recovery mid-turn)
                     return command, DwaDebug(stamp_s=now, status="ok")
                 self.entry.give_up()
                 self._event(now, "entry_turn_blocked", "the turn onto the door's axis is not clear here: driving the "
@@ -210,7 +214,7 @@ class Autonomy:
         """Boxed in or stalled: start a recovery motion, or fail the goal (event ``give_up``) once
         ``max_recoveries`` in a row have brought no progress."""
         self._blocked_cycles = 0
-        self._stall_since = now
+        self._restart_stall(now)
         if self._recoveries_in_a_row >= self.config.max_recoveries:
             self._event(now, give_up, f"{why}; no progress after {self._recoveries_in_a_row} recoveries")
             self._finish_goal("failed", now)
@@ -283,7 +287,7 @@ class Autonomy:
     def _set_goal(self, goal: Goal, now: float) -> None:
         self.goal = goal
         self._progress = (math.inf, now)
-        self._stall_since = now
+        self._restart_stall(now)
         self._blocked_cycles = 0
         self._recoveries_in_a_row = 0
         self._barrier_seen = 0
@@ -294,7 +298,7 @@ class Autonomy:
     def resume(self, now: float) -> None:
         """After a pause: the time stood still is no goal's fault (progress and stall clocks restart)."""
         self._progress = (self._progress[0], now)
-        self._stall_since = now
+        self._restart_stall(now)
         self._blocked_cycles = 0
 
     def _replan_if_due(self, now: float) -> None:
@@ -389,14 +393,28 @@ class Autonomy:
         best, since = self._progress
         if remaining < best - self.config.progress_step_m:
             self._progress = (remaining, now)
-            self._stall_since = now
+            self._restart_stall(now)
             self._recoveries_in_a_row = 0
         elif now - since > self.config.progress_timeout_s:
             self._event(now, "goal_no_progress", f"{remaining:.2f} m left after {now - since:.0f} s")
             self._finish_goal("failed", now)
+        elif self._turned(pose):
+            # turning onto the path in place is no stall (he_616b8b90, nearest: a 3 rad turn, slow at its end,
+            # took 5.5 s, and the recovery that followed backed the robot off the door). Spinning without getting
+            # anywhere still fails at progress_timeout_s.
+            self._restart_stall(now)
         elif now - self._stall_since > self.config.stall_timeout_s:
             self._recover(now, f"no progress for {now - self._stall_since:.0f} s ({remaining:.2f} m left)",
                           give_up="goal_stalled")
+
+    def _turned(self, pose: Pose2D) -> bool:
+        """The robot has turned ``stall_turn_rad`` since the stall clock restarted."""
+        return self._stall_yaw is not None and \
+            abs(wrap_angle(pose.yaw_rad - self._stall_yaw)) >= self.config.stall_turn_rad
+
+    def _restart_stall(self, now: float) -> None:
+        pose = self.poses.latest
+        self._stall_since, self._stall_yaw = now, None if pose is None else pose.yaw_rad
 
     def _remaining_m(self, pose: Pose2D) -> float:
         """Path length still to go: from the robot's nearest point on the path to its end."""

@@ -168,6 +168,35 @@ def test_a_goal_the_map_puts_in_a_wall_after_it_had_a_path_goes_back_to_the_expl
     assert aut.outcomes == {"preempted": 1, "failed": 1, "reached": 1}
 
 
+def _stall_kinds(turn_radps: float, seconds: float = 12.0) -> list[str]:
+    """The robot, whatever it is told, stands still while turning at ``turn_radps`` (no progress along the path)."""
+    tri = room()
+    snapshot = snapshot_from_tri(tri, GridGeometry(RES, 0.0, 0.0, *tri.shape), (1.5, 1.5), 0.0)
+    aut = Autonomy(FixedMap(snapshot), ScriptedExplorer([(3.0, 3.0)]), AStarPlanner(), DwaController(),
+                   AutonomyConfig())
+    events = []
+    for k in range(1, int(seconds / 0.05) + 1):
+        now = 0.05 * k
+        aut.add_pose(Pose2D(now, 1.5, 1.5, turn_radps * now))
+        if k % 2 == 0:
+            aut.add_scan(None, now)
+        aut.control(now, (0.0, turn_radps))
+        events += kinds(aut)
+    return events
+
+
+def test_turning_in_place_onto_the_path_is_no_stall_but_standing_still_is():
+    """he_616b8b90 (nearest, scan2d, seed 7): DWA's 3 rad turn onto the path, slow at its end, took 5.5 s; the stall
+    recovery that followed backed the robot off the door and the goal failed. A turn of stall_turn_rad restarts the
+    stall clock; standing still for stall_timeout_s still starts a recovery."""
+    cfg = AutonomyConfig()
+    assert "recovery" not in _stall_kinds(0.15) and "recovery_blocked" not in _stall_kinds(0.15)  # 0.9 rad in 6 s
+    still = _stall_kinds(0.0)
+    assert "recovery" in still or "recovery_blocked" in still
+    slow = 0.5 * cfg.stall_turn_rad / cfg.stall_timeout_s          # half the turn in the stall time: a stall
+    assert {"recovery", "recovery_blocked"} & set(_stall_kinds(slow))
+
+
 def test_corner_inside_the_padding_is_driven_out_not_blacklisted():
     tri = room()
     yaw = -3 * math.pi / 4                       # nosed into the bottom-left corner, the brief's trap
