@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 import pytest
 
+from runtime.bench.explore_sweep import code_sha256
 from runtime.mapping.mapio import FREE, load_map
 from tests.conftest import REPO, assert_clean_error
 
@@ -77,6 +78,27 @@ def test_bench_explore_writes_recomputable_files(cli, tmp_path):
     # other options are refused, in one line, rather than mixed into the same folder
     other = cli(*args, "--seed", "8", timeout=600)
     assert "other options (seed 7 -> 8" in assert_clean_error(other)
+    # and so is other code (a git pull between the two commands): sweep.json records the code's hash
+    record = json.loads((out / "sweep.json").read_text())
+    assert record["code_sha256"] == code_sha256()
+    (out / "sweep.json").write_text(json.dumps({**record, "code_sha256": "0" * 64}))
+    pulled = cli(*args, "--seed", "7", timeout=600)
+    assert "other options (code_sha256 " in assert_clean_error(pulled)
+
+
+def test_the_code_hash_follows_every_source_file_of_runtime_and_drivers(tmp_path):
+    for package in ("runtime", "drivers"):
+        (tmp_path / package / "sub").mkdir(parents=True)
+        (tmp_path / package / "sub" / "a.py").write_text("x = 1\n")
+    before = code_sha256(tmp_path)
+    assert code_sha256(tmp_path) == before
+    (tmp_path / "drivers" / "sub" / "a.py").write_text("x = 2\n")
+    edited = code_sha256(tmp_path)
+    (tmp_path / "runtime" / "sub" / "b.py").write_text("")
+    added = code_sha256(tmp_path)
+    assert len({before, edited, added}) == 3
+    (tmp_path / "runtime" / "notes.txt").write_text("not code")
+    assert code_sha256(tmp_path) == added
 
 
 def test_aggregate_counts_only_maps_that_allow_the_target():

@@ -8,8 +8,9 @@ line and makes the command exit 1 after all others finished.
 Each finished run prints a line with the sweep's progress and an ETA (from the wall time of the runs done so far).
 ``--resume`` reuses every run whose ``summary.json`` is already in ``OUT`` (it is written last, so a run killed
 mid-write is run again), after checking that ``OUT/sweep.json`` — the options the sweep was started with, with the
-config's and the model's hashes — matches this command's: an interrupted sweep continues where it stopped, and a
-changed seed, sensor, budget, config or model is refused rather than mixed in.
+config's, the model's and the code's hashes — matches this command's: an interrupted sweep continues where it
+stopped, and a changed seed, sensor, budget, config, model or code (``runtime/``, ``drivers/``: a ``git pull``
+between the two commands) is refused rather than mixed in.
 """
 from __future__ import annotations
 
@@ -128,11 +129,21 @@ RESULT_OPTIONS = ("seed", "localization", "max_distance", "max_sim_s", "target",
 
 
 def _fingerprint(opts: dict) -> dict:
-    """What a run's result depends on: the options, and the config's and the model's contents."""
+    """What a run's result depends on: the options, the config's and the model's contents, and the code."""
     def digest(path: str | None) -> str | None:
         return hashlib.sha256(Path(path).read_bytes()).hexdigest() if path else None
     return {**{k: opts[k] for k in RESULT_OPTIONS}, "config_sha256": digest(opts["config"]),
-            "model_sha256": digest(opts["model"])}
+            "model_sha256": digest(opts["model"]), "code_sha256": code_sha256()}
+
+
+def code_sha256(root: Path = Path(__file__).resolve().parents[2]) -> str:
+    """The robot's and the simulator's source: every ``.py`` under ``runtime/`` and ``drivers/`` (names and
+    contents), so it needs no git checkout. The defaults of a config-less sweep live there too."""
+    h = hashlib.sha256()
+    for package in ("runtime", "drivers"):
+        for path in sorted((root / package).rglob("*.py")):
+            h.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()
 
 
 def _write_sweep_record(out: Path, opts: dict) -> None:
