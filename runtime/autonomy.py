@@ -15,8 +15,8 @@ A goal ends in exactly one way, and the explorer is told which:
 
 Being boxed in or stalled is the robot's problem, not the goal's, so it is not a failure at first (nav2's progress
 checker and recovery behaviours): after ``blocked_cycles_to_recover`` control cycles in a row with no legal DWA
-trajectory, after ``stall_timeout_s`` without progress along the path nor a turn of ``stall_turn_rad`` (DWA
-creeping nose-first at a wall stub it cannot turn beside; a turn onto the path in place is not a stall), or when A*
+trajectory, after ``stall_timeout_s`` without progress along the path nor a turn of ``stall_turn_rad`` towards it
+(DWA creeping nose-first at a wall stub it cannot turn beside; a turn onto the path in place is no stall), or when A*
 cannot start because the robot stands in the lethal band beyond the planner's escape radius, a recovery motion runs
 (control/recovery.py: back up, arc back, creep forward or spin, whichever is clear over its own length and ends
 farthest from obstacles), then the path is replanned from where the robot got to. Only when ``max_recoveries`` of
@@ -59,7 +59,7 @@ class AutonomyConfig:
     blocked_cycles_to_recover: int = 10  # DWA with no legal trajectory this many cycles in a row -> a recovery
     max_recoveries: int = 3            # recoveries in a row without progress in between -> failed
     stall_timeout_s: float = 6.0       # no progress_step_m of progress in this long -> a recovery
-    stall_turn_rad: float = 0.5        # ... nor a turn this far (DWA turning onto the path in place: not a stall)
+    stall_turn_rad: float = 0.5        # ... nor a turn this far onto the path (DWA turning in place: no stall)
     max_decisions_per_update: int = 4  # failed goals are re-decided at once, but only this often per scan
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     passage: PassageConfig = field(default_factory=PassageConfig)
@@ -114,7 +114,7 @@ class Autonomy:
         self.recoveries = 0                      # recovery motions started, over the whole run (telemetry)
         self._recoveries_in_a_row = 0
         self._stall_since = -math.inf
-        self._stall_yaw: float | None = None     # heading when the stall clock last restarted
+        self._stall_error: float | None = None   # |heading error to the path| when the stall clock last restarted
         self._events: list[Event] = []
         self.refused_gaps: list[Barrier] = []    # barriers that failed a goal (control/passage.py)
         self._barrier_seen = 0                   # replans in a row that saw one on the current goal's path
@@ -408,13 +408,19 @@ class Autonomy:
                           give_up="goal_stalled")
 
     def _turned(self, pose: Pose2D) -> bool:
-        """The robot has turned ``stall_turn_rad`` since the stall clock restarted."""
-        return self._stall_yaw is not None and \
-            abs(wrap_angle(pose.yaw_rad - self._stall_yaw)) >= self.config.stall_turn_rad
+        """The robot has turned ``stall_turn_rad`` onto the path since the stall clock restarted (towards it: a
+        robot swinging to and fro at a jamb is stalled)."""
+        error = self._heading_error(pose)
+        return self._stall_error is not None and error is not None and \
+            error <= self._stall_error - self.config.stall_turn_rad
+
+    def _heading_error(self, pose: Pose2D | None) -> float | None:
+        """How far the robot faces off the path's direction ahead (radians, 0..pi), None without a goal."""
+        heading = self._path_heading() if pose is not None else None
+        return None if heading is None else abs(wrap_angle(heading - pose.yaw_rad))
 
     def _restart_stall(self, now: float) -> None:
-        pose = self.poses.latest
-        self._stall_since, self._stall_yaw = now, None if pose is None else pose.yaw_rad
+        self._stall_since, self._stall_error = now, self._heading_error(self.poses.latest)
 
     def _remaining_m(self, pose: Pose2D) -> float:
         """Path length still to go: from the robot's nearest point on the path to its end."""

@@ -168,8 +168,8 @@ def test_a_goal_the_map_puts_in_a_wall_after_it_had_a_path_goes_back_to_the_expl
     assert aut.outcomes == {"preempted": 1, "failed": 1, "reached": 1}
 
 
-def _stall_kinds(turn_radps: float, seconds: float = 12.0) -> list[str]:
-    """The robot, whatever it is told, stands still while turning at ``turn_radps`` (no progress along the path)."""
+def _stall_kinds(yaw_at, seconds: float = 12.0) -> list[str]:
+    """The robot, whatever it is told, stands at (1.5, 1.5) facing ``yaw_at(t)``; its goal (3, 3) lies at 45 deg."""
     tri = room()
     snapshot = snapshot_from_tri(tri, GridGeometry(RES, 0.0, 0.0, *tri.shape), (1.5, 1.5), 0.0)
     aut = Autonomy(FixedMap(snapshot), ScriptedExplorer([(3.0, 3.0)]), AStarPlanner(), DwaController(),
@@ -177,24 +177,24 @@ def _stall_kinds(turn_radps: float, seconds: float = 12.0) -> list[str]:
     events = []
     for k in range(1, int(seconds / 0.05) + 1):
         now = 0.05 * k
-        aut.add_pose(Pose2D(now, 1.5, 1.5, turn_radps * now))
+        aut.add_pose(Pose2D(now, 1.5, 1.5, yaw_at(now)))
         if k % 2 == 0:
             aut.add_scan(None, now)
-        aut.control(now, (0.0, turn_radps))
+        aut.control(now, (0.0, 0.0))
         events += kinds(aut)
     return events
 
 
-def test_turning_in_place_onto_the_path_is_no_stall_but_standing_still_is():
+def test_turning_in_place_onto_the_path_is_no_stall_but_standing_still_or_swinging_is():
     """he_616b8b90 (nearest, scan2d, seed 7): DWA's 3 rad turn onto the path, slow at its end, took 5.5 s; the stall
-    recovery that followed backed the robot off the door and the goal failed. A turn of stall_turn_rad restarts the
-    stall clock; standing still for stall_timeout_s still starts a recovery."""
-    cfg = AutonomyConfig()
-    assert "recovery" not in _stall_kinds(0.15) and "recovery_blocked" not in _stall_kinds(0.15)  # 0.9 rad in 6 s
-    still = _stall_kinds(0.0)
-    assert "recovery" in still or "recovery_blocked" in still
-    slow = 0.5 * cfg.stall_turn_rad / cfg.stall_timeout_s          # half the turn in the stall time: a stall
-    assert {"recovery", "recovery_blocked"} & set(_stall_kinds(slow))
+    recovery that followed backed the robot off the door and the goal failed. A turn of stall_turn_rad towards the
+    path restarts the stall clock; standing still, or swinging to and fro (he_5a5ec7bd, at a jamb), does not."""
+    recovered = {"recovery", "recovery_blocked"}
+    away = math.pi / 4 + math.pi - 0.1                               # facing almost away from the path
+    assert not recovered & set(_stall_kinds(lambda t: away - 0.15 * t))    # 1.8 rad onto it in 12 s
+    assert recovered & set(_stall_kinds(lambda t: away))
+    assert recovered & set(_stall_kinds(lambda t: away - 0.8 * math.sin(t)))
+    assert recovered & set(_stall_kinds(lambda t: math.pi / 4 + 0.3 + 0.15 * t))   # turning off the path
 
 
 def test_corner_inside_the_padding_is_driven_out_not_blacklisted():
