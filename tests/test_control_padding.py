@@ -167,3 +167,6 @@ def test_where_the_pose_touches_at_the_slow_padding_only_slow_targets_are_legal(
     clear = Pose2D(0.0, 2.0, 1.5, 0.0)                        # 21 cm from the wall: any speed
     _, free = DwaController(ROBOT, cfg).step(snap(tri), clear, (0.5, 0.0), path, now=0.0)
     assert free.padding_m == cfg.footprint_padding_m and "too_fast_inside_padding" not in free.veto_tally
+    bare = ControllerConfig(footprint_padding_m=0.0)         # no padding: never slowed at the nominal padding
+    _, nominal = DwaController(ROBOT, bare).step(snap(tri), clear, (0.5, 0.0), path, now=0.0)
+    assert nominal.padding_m == 0.0 and "too_fast_inside_padding" not in nominal.veto_tally

@@ -38,8 +38,9 @@ class ControllerConfig:
                                         # margin_m), the nominal padding beyond it a cost (controller.py, step 6)
     inside_padding_speed_mps: float = 0.3   # where the pose touches at slow_padding_m, targets moving the footprint
                                         # faster than this (|v| + |omega| x circumscribed radius) are vetoed
-    slow_padding_m: float = 0.01        # ... i.e. where the cycle's padding is below this. Odometry drifts about
-                                        # 1 cm between scans (he_448e9d32: 0.5 m/s at zero padding, then contact)
+    slow_padding_m: float = 0.01        # ... i.e. where the cycle's padding is below this (and below the nominal
+                                        # padding: never at it). Odometry drifts about 1 cm between scans
+                                        # (he_448e9d32: 0.5 m/s at zero padding, then contact)
     creep_m: float = 0.05               # a target moving the footprint less than this in the horizon is a creep
     escape_depth_m: float = 0.05        # how far (one cell) a map obstacle may overlap the true rectangle at the
                                         # current pose and the robot still drive out; deeper = start_in_collision
@@ -72,9 +73,8 @@ class ControllerConfig:
             raise ValueError(f"squeeze_padding_m must be >= -escape_depth_m (got {self.squeeze_padding_m})")
         positive("creep_m", self.creep_m)
         positive("inside_padding_speed_mps", self.inside_padding_speed_mps)
-        if not -self.escape_depth_m <= self.slow_padding_m <= self.footprint_padding_m:
-            raise ValueError(f"slow_padding_m must lie in [-escape_depth_m, footprint_padding_m] "
-                             f"(got {self.slow_padding_m})")
+        if not self.slow_padding_m >= -self.escape_depth_m:
+            raise ValueError(f"slow_padding_m must be >= -escape_depth_m (got {self.slow_padding_m})")
         if self.escape_depth_m < 0:
             raise ValueError(f"escape_depth_m must be >= 0 (got {self.escape_depth_m})")
 

@@ -225,7 +225,7 @@ class DwaController:
             veto[:] = 3
         else:
             veto[self._rotation_blocked(obstacles, pose, velocity, rollouts, pad, veto == 0)] = 2
-            if pad < self.config.slow_padding_m:
+            if pad < min(self.config.slow_padding_m, self.config.footprint_padding_m):
                 veto[(veto == 0) & self._too_fast(rollouts)] = 4
         ctx = self._context(snapshot, pose, velocity, path, rollouts, scan, obstacles, pad, veto == 0, now)
         total = np.zeros(n)
