@@ -122,6 +122,7 @@ class Autonomy:
         self._passage_radius_m = disc_radius_m(controller.robot, config.passage)
         self.entry = DoorEntry(config.entry)     # stop and turn onto a tight opening's axis (control/entry.py)
         self._entry_phase = ""
+        self._dense: tuple[Path, np.ndarray] | None = None   # (path, that path resampled) for _path_heading
 
     # ------------------------------------------------------------------ inputs
     def add_pose(self, pose: Pose2D) -> None:
@@ -229,6 +230,12 @@ class Autonomy:
         self._event(now, "recovery", f"{motion.name} ({motion.clearance_gain_m:+.2f} m clearance, "
                     f"{motion.heading_gain_rad:+.2f} rad towards the path) after: {why}", Severity.INFO)
 
+    def _dense_path(self) -> np.ndarray:
+        """The path resampled at 5 cm, once per path (replans run at 1 Hz, the stall check at 20 Hz)."""
+        if self._dense is None or self._dense[0] is not self.path:
+            self._dense = (self.path, resample(self.path.xy_m, 0.05))
+        return self._dense[1]
+
     def _path_heading(self, ahead_m: float = 1.0) -> float | None:
         """The path's direction from the robot's nearest point to the one ``ahead_m`` beyond it (the heading a
         recovery should turn towards); towards the goal when there is no path."""
@@ -237,7 +244,7 @@ class Autonomy:
             return None
         if self.path is None or len(self.path.xy_m) < 2:
             return math.atan2(self.goal.y_m - pose.y_m, self.goal.x_m - pose.x_m)
-        dense = resample(self.path.xy_m, 0.05)
+        dense = self._dense_path()
         i0 = int(np.argmin(np.hypot(dense[:, 0] - pose.x_m, dense[:, 1] - pose.y_m)))
         i1 = min(i0 + int(ahead_m / 0.05), len(dense) - 1)
         if i1 == i0:
@@ -321,15 +328,13 @@ class Autonomy:
                 self._event(now, "plan_start_blocked", str(exc))
                 self._recover(now, f"StartOccupied: {exc}")
             return self.goal is not None
-        except GoalOccupied as exc:
-            # A map update moved the wall onto a goal that had a path (dm_train_img_390_s80, nearest: failing it
-            # blacklisted the only frontier region left). Its region may still be open: the explorer chooses again.
-            outcome = "preempted" if self._goal_planned and not self.returning else "failed"
-            self._event(now, "goal_occupied" if outcome == "preempted" else "plan_failed",
-                        f"GoalOccupied: {exc}", Severity.INFO if outcome == "preempted" else Severity.WARNING)
-            self._finish_goal(outcome, now)
-            return False
         except PlanningFailure as exc:
+            if isinstance(exc, GoalOccupied) and self._goal_planned and not self.returning:
+                # A map update moved the wall onto a goal that had a path (dm_train_img_390_s80, nearest: failing
+                # it blacklisted the only frontier region left). Its region may still be open: choose again.
+                self._event(now, "goal_occupied", f"GoalOccupied: {exc}", Severity.INFO)
+                self._finish_goal("preempted", now)
+                return False
             self._event(now, "plan_failed", f"{type(exc).__name__}: {exc}")
             self._finish_goal("failed", now)
             return False
