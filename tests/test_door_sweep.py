@@ -9,7 +9,8 @@ The narrowest width passed is reported, not asserted: the issue's target (>= 0.6
 is not met by the controller yet (see the table).
 
     .venv/bin/python -m pytest -m slow tests/test_door_sweep.py
-    DOOR_SWEEP_LAYOUTS=two_rooms DOOR_SWEEP_ANGLES=0,10 ...   (a part of it)
+    DOOR_SWEEP_LAYOUTS=two_rooms DOOR_SWEEP_ANGLES=0,10 DOOR_SWEEP_WIDTHS=0.60,0.66 ...   (a part of it)
+    DOOR_SWEEP_SENSOR=packets ...      (the VLP-16's packets through the whole pipeline; out/door_sweep_packets/)
 """
 from __future__ import annotations
 
@@ -24,16 +25,19 @@ from drivers.sim.harness.lockstep import LockstepSim, RunSpec
 from drivers.sim.sim_config import SimSensorConfig
 from runtime.settings import Settings
 
-OUT = Path(__file__).resolve().parents[1] / "out" / "door_sweep"
+SENSOR = os.environ.get("DOOR_SWEEP_SENSOR", "scan2d")
+OUT = Path(__file__).resolve().parents[1] / "out" / ("door_sweep" if SENSOR == "scan2d" else f"door_sweep_{SENSOR}")
 PADDED_BODY_M = 0.62
 LAYOUTS = os.environ.get("DOOR_SWEEP_LAYOUTS", "two_rooms,side_door,corner_door").split(",")
 ANGLES = [float(a) for a in os.environ.get("DOOR_SWEEP_ANGLES", "0,10,27,45").split(",")]
+WIDTHS = [float(w) for w in os.environ["DOOR_SWEEP_WIDTHS"].split(",")] if os.environ.get("DOOR_SWEEP_WIDTHS") \
+    else widths_m()
 OFFSETS = (0.0, 0.025)
 
 
 def run_scene(scene: DoorScene, directory: Path) -> dict:
     spec = RunSpec(map_yaml=scene.write(directory), explorer="frontier", seed=3, max_sim_s=120.0)
-    result = LockstepSim(spec, Settings(), SimSensorConfig(sensor="scan2d")).run()
+    result = LockstepSim(spec, Settings(), SimSensorConfig(sensor=SENSOR)).run()
     events = [e for e in result.runtime.events if e.source == "autonomy"]
     refused = [e.stamp_s for e in events if e.kind == "gap_too_narrow"]
     return {"layout": scene.layout, "width_m": scene.width_m, "angle_deg": scene.angle_deg,
@@ -57,19 +61,23 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def write_rows(rows: list[dict]) -> None:
+    OUT.mkdir(parents=True, exist_ok=True)
+    with open(OUT / "runs.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
 @pytest.mark.slow
 def test_the_door_sweep(tmp_path):
     rows = []
     for layout in LAYOUTS:
         for angle in ANGLES:
             for offset in OFFSETS:
-                for width in widths_m():
+                for width in WIDTHS:
                     rows.append(run_scene(DoorScene(layout, width, angle, offset), tmp_path))
-    OUT.mkdir(parents=True, exist_ok=True)
-    with open(OUT / "runs.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+                    write_rows(rows)              # as it goes: a sweep stopped early keeps what it ran
     (OUT / "table.md").write_text(table(rows))
     assert all(r["collisions"] == 0 for r in rows), [r for r in rows if r["collisions"]]
     narrow = [r for r in rows if r["width_m"] < PADDED_BODY_M]

@@ -29,6 +29,9 @@ class ProjectionConfig:
     max_range_m: float = 4.00      # effective range: nothing nearer -> the bin is a "no return" (full mapping)
     surface_window_m: float = 0.08  # a bin's range is the mean of its returns within this of the nearest one (the
                                     # nearest surface, denoised: ~5 sigma of the VLP-16's noise); 0 = the nearest
+    cut_window_m: float = 0.03     # a bin whose nearest return lies less than this beyond the self box or the
+                                   # minimum range is unknown: the lidar's self filter may have dropped the near
+                                   # half of that surface's noise (2 sigma of the VLP-16's); 0 = off
     # The robot's own body in base_link (Scout-Mini 0.612 x 0.580 m plus a margin for cables and mounts). Returns
     # inside it are dropped; a bin whose in-band returns all hit the body is occluded (NaN), never "no return".
     self_x_m: tuple[float, float] = (-0.36, 0.36)
@@ -42,8 +45,8 @@ class ProjectionConfig:
             raise ValueError("need 0 <= min_range_m < max_range_m")
         if not self.z_min_m < self.z_max_m:
             raise ValueError("need z_min_m < z_max_m")
-        if self.surface_window_m < 0:
-            raise ValueError("surface_window_m must be >= 0")
+        if self.surface_window_m < 0 or self.cut_window_m < 0:
+            raise ValueError("surface_window_m and cut_window_m must be >= 0")
         if abs(360.0 / self.bin_width_deg - round(360.0 / self.bin_width_deg)) > 1e-9:
             raise ValueError("bin_width_deg must divide 360")
 

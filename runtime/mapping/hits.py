@@ -89,6 +89,19 @@ class BlindRegion:
         return (np.abs(u) < self.body_half_length_m) & (np.abs(v) < self.body_half_width_m)
 
 
+def _in_unknown_bins(qx: np.ndarray, qy: np.ndarray, pose: np.ndarray, angles_rad: np.ndarray,
+                     unknown: np.ndarray) -> np.ndarray:
+    """Which points' bearings from ``pose`` (x, y, yaw) fall nearest to an unknown bin of the scan."""
+    u, v = _body_frame(qx, qy, *pose)
+    bearing = np.arctan2(v, u)
+    n = angles_rad.shape[0]
+    j = np.searchsorted(angles_rad, bearing) % n
+    i = (j - 1) % n
+    di = np.abs(np.remainder(bearing - angles_rad[i] + np.pi, 2 * np.pi) - np.pi)
+    dj = np.abs(np.remainder(bearing - angles_rad[j] + np.pi, 2 * np.pi) - np.pi)
+    return unknown[np.where(di <= dj, i, j)]
+
+
 def _body_frame(qx: np.ndarray, qy: np.ndarray, x_m: float, y_m: float, yaw_rad: float):
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)
     dx, dy = qx - x_m, qy - y_m
@@ -147,11 +160,15 @@ class HitMemory:
         self._last = np.zeros(0, bool)
 
     def add(self, ox: np.ndarray, oy: np.ndarray, heading: np.ndarray, ranges_m: np.ndarray,
-            hit: np.ndarray, poses: np.ndarray | None = None, blind: BlindRegion | None = None) -> None:
+            hit: np.ndarray, poses: np.ndarray | None = None, blind: BlindRegion | None = None,
+            unknown: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """One scan, its beams in scan (azimuth) order: origins, headings (odom), measured ranges, hit flags.
         ``poses`` (K, 3): the robot's (x, y, yaw) in odom over the scan (its first and last beams', say) and
         ``blind`` its sensor's blind region: a kept point inside the region at any of them was not seen by this
-        scan. Without them, this scan could see every kept point (the ring alone)."""
+        scan. Without them, this scan could see every kept point (the ring alone). ``unknown``: the scan's bin
+        angles (base_link, ascending) and which bins measured nothing (blocked or cut, mapping/projection.py): a
+        kept point whose bearing from the last pose falls in such a bin was not seen either (the tip of a wall
+        corner at the self box's edge: its bins are cut, and its points must outlive the ring)."""
         if self.config.memory_revolutions == 0:
             return
         r = median_ranges(ranges_m, hit, self.config.median_window_m) if self.config.median_beams == 3 else ranges_m
@@ -172,6 +189,8 @@ class HitMemory:
                 unseen = np.zeros(len(last), bool)
                 for x, y, yaw in poses:
                     unseen |= blind.contains(qx, qy, x, y, yaw)
+                if unknown is not None and np.any(unknown[1]):
+                    unseen |= _in_unknown_bins(qx, qy, poses[-1], *unknown)
                 last = last & unseen
                 # a blind point inside the body is no obstacle (the robot stands there): not held beyond the ring
                 held = expired & last

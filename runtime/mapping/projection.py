@@ -14,6 +14,13 @@ Per azimuth bin (``bin_width_deg``, bin b covers [-pi + b*w, -pi + (b+1)*w), rep
   never mixes in. ``surface_window_m = 0`` keeps the bare nearest return;
 - no valid return, but an in-band return on the body or closer than min_range: the beams were blocked, the bin
   is unknown (NaN, ``no_return`` False) -- clearing through the body would invent free space;
+- a surface the filters may cut (its nearest valid return less than ``cut_window_m`` beyond where the bin's rays
+  leave the self box or the minimum range): unknown too. A wall a few cm beside the body straddles the box's edge,
+  the lidar driver's self filter (the same box) drops its near noise, and the mean of what is left lay ~1-2 cm
+  behind the wall, the footprint test's points with it: the robot, 1 cm from what it measured, met the wall
+  (dm_train_img_37_s140, ``frontier``, ``packets``: tests/test_collision_regressions.py). The dropped returns
+  never reach this stage, so the test is geometric. Unknown, the bin marks and clears nothing, and the points the
+  hit memory holds from before stand in (mapping/hits.py);
 - otherwise ``no_return`` (nothing within the effective range: the full-mapping input).
 
 Per-bin time: the mean host time of the in-band points in the bin, interpolated (periodically, over bin index)
@@ -42,6 +49,7 @@ class Projector:
         self.n_bins = self.config.n_bins
         self.bin_width_rad = math.radians(self.config.bin_width_deg)
         self.angles_rad = -math.pi + (np.arange(self.n_bins) + 0.5) * self.bin_width_rad
+        self._blind_edge_m = blind_edge(self.config, self.bin_width_rad)
 
     def project(self, rev: Revolution) -> PlanarScan:
         pts = rev.points
@@ -72,6 +80,10 @@ class Projector:
         ranges = _surface_ranges(b, r2.astype(np.float64), valid, n, float(c.surface_window_m))
         occluded = np.zeros(n, dtype=bool)
         occluded[b[body | near]] = True
+        if c.cut_window_m > 0:
+            cut = ranges < self._blind_edge_m + c.cut_window_m     # NaN compares False
+            ranges[cut] = np.nan
+            occluded |= cut
         has_range = np.isfinite(ranges)
         no_return = ~has_range & ~occluded
         bin_t = self._bin_times(b, t[idx], start_s, end_s)
@@ -94,6 +106,20 @@ class Projector:
         idx = np.arange(self.n_bins)
         bin_t[~have] = np.interp(idx[~have], idx[have], bin_t[have], period=self.n_bins)
         return bin_t
+
+
+def blind_edge(config: ProjectionConfig, bin_width_rad: float) -> np.ndarray:
+    """Per bin: the farthest horizontal range at which a ray of the bin (its two edges) is still inside the self
+    box or the minimum range, i.e. where a surface begins to be seen whole."""
+    n = config.n_bins
+    edges = -math.pi + np.arange(n + 1) * bin_width_rad
+    c, s = np.cos(edges), np.sin(edges)
+    with np.errstate(divide="ignore"):
+        tx = np.where(c > 0, config.self_x_m[1] / c, np.where(c < 0, config.self_x_m[0] / c, np.inf))
+        ty = np.where(s > 0, config.self_y_m[1] / s, np.where(s < 0, config.self_y_m[0] / s, np.inf))
+    exit_m = np.maximum(np.minimum(tx, ty), 0.0)        # where the edge ray leaves the box (0: origin outside)
+    edge = np.maximum(exit_m[:-1], exit_m[1:])
+    return np.maximum(edge, config.min_range_m)
 
 
 @numba.njit(cache=True, nogil=True)

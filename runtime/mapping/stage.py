@@ -115,7 +115,11 @@ class MapStage:
         heading = pyaw + angles
         ends = [int(np.argmin(times)), int(np.argmax(times))] if times.size else []
         over = np.array([(px[k], py[k], pyaw[k]) for k in ends] + [(robot.x_m, robot.y_m, robot.yaw_rad)])
-        self.hits.add(px, py, heading, ranges, hit, over, blind)
+        unknown = (scan.angles_rad, ~np.isfinite(scan.ranges_m) & ~scan.no_return)
+        if np.any(np.diff(unknown[0]) < 0):              # a planar scan from elsewhere: bins in any order
+            order = np.argsort(unknown[0])
+            unknown = (unknown[0][order], unknown[1][order])
+        self.hits.add(px, py, heading, ranges, hit, over, blind, unknown)
         if self.config.hit_offset_m > 0:
             ranges = np.where(hit, ranges + self.config.hit_offset_m, ranges)
         ex = px + ranges * np.cos(heading)

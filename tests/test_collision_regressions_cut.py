@@ -1,0 +1,103 @@
+"""A wall the lidar's self filter cuts (issue 12, ``packets`` collisions), and the unit tests of what fixed it.
+
+dm_train_img_37_s140, ``frontier``, ``packets``, seed 7 (found in the 40-map packets sweep, c522647): at 50.8 s the
+robot, turning out of a convex wall corner at 0.1 m/s and 0.3 rad/s with 1-2 cm of padding, put its rear corner
+onto the corner's tip (1 contact; the odometry, counting the wheels' turns against the wall, then drifted 15 m).
+The odometry was 2 mm and 10 mrad off at the contact: not the cause. Measured over the run (``out``-side script:
+the largest padding the true footprint clears against the truth cells, and the controller's own answer on its
+window), the window put the walls near the robot 10 mm (median) to 18 mm farther than they were in ``packets``,
+2 mm nearer in ``scan2d``. The cause: the driver's self filter drops the returns inside its box (the body + ~5 cm),
+so a wall within a few cm of the box's edge reached the projection with only its far noise (sigma 1.5 cm), and each
+bin's mean lay 1-2 cm behind the wall (20 mm measured 4 cm beside the body). Fixed in mapping/projection.py: a
+bin whose nearest return lies within ``cut_window_m`` (3 cm) of where its rays leave the box or the minimum range
+is unknown; and in mapping/hits.py: a kept point whose bearing falls in an unknown bin was not seen by that scan,
+so the last clean look at the wall is held while the robot stands beside it. After: window minus truth, median
++0.6 mm, max +4.6 mm over the same 80 s; the run has no contact.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drivers.sim.harness.lockstep import LockstepSim, RunSpec
+from drivers.sim.harness.runs import consistent, load_config
+from runtime.mapping.config import ProjectionConfig
+from runtime.mapping.hits import BlindRegion, HitMemory, HitMemoryConfig
+from runtime.mapping.projection import Projector
+from runtime.messages import BASE_LINK, PointCloud, Revolution
+
+CUT_MAP = Path(__file__).resolve().parent / "fixtures" / "maps" / "dm_train_img_37_s140.yaml"
+BOX = BlindRegion((-0.36, 0.36), (-0.34, 0.34), 0.3, 0.306, 0.29)
+
+
+def _side_wall_revolution(wall_y_m: float, seed: int = 0) -> Revolution:
+    """A wall along y = wall_y_m beside the robot, 16 rings of noisy returns (sigma 1.5 cm along the beam), less
+    those inside the self-filter box, as the lidar driver hands them on."""
+    rng = np.random.default_rng(seed)
+    azimuth = np.linspace(math.radians(30), math.radians(150), 2400)
+    heights = np.linspace(0.15, 0.6, 16)
+    a = np.repeat(azimuth, len(heights))
+    z = np.tile(heights, len(azimuth))
+    r = wall_y_m / np.sin(a) + rng.normal(0.0, 0.015, a.shape)
+    x, y = r * np.cos(a), r * np.sin(a)
+    kept = ~((np.abs(x) <= 0.36) & (np.abs(y) <= 0.34))
+    x, y, z = (v[kept].astype(np.float32) for v in (x, y, z))
+    n = len(x)
+    t = np.zeros(n)
+    pts = PointCloud(stamp_s=1.0, x_m=x, y_m=y, z_m=z, intensity=np.zeros(n, np.uint8), ring=np.zeros(n, np.uint8),
+                     laser=np.zeros(n, np.uint8), toh_s=t, return_kind=np.ones(n, np.uint8), frame=BASE_LINK)
+    return Revolution(stamp_s=1.0, index=0, start_s=0.9, end_s=1.0, points=pts, t_host_s=t)
+
+
+def _beside_wall_error_m(scan, wall_y_m: float) -> np.ndarray:
+    """Range minus the true range to the wall, for the bins looking at it within 0.45 m."""
+    a = scan.angles_rad
+    truth = np.where(np.sin(a) > 0.05, wall_y_m / np.maximum(np.sin(a), 1e-9), np.inf)
+    near = (truth < 0.45) & (np.abs(np.cos(a)) < 0.8)
+    return scan.ranges_m[near] - truth[near]
+
+
+def test_a_wall_the_self_filter_cuts_is_unknown_not_a_wall_behind_it():
+    rev = _side_wall_revolution(0.345)                    # 5.5 cm beside the body, 5 mm outside the box
+    biased = _beside_wall_error_m(Projector(ProjectionConfig(cut_window_m=0.0)).project(rev), 0.345)
+    assert np.isfinite(biased).all() and np.mean(biased) > 0.005      # the far half of the noise: behind the wall
+    scan = Projector(ProjectionConfig()).project(rev)
+    err = _beside_wall_error_m(scan, 0.345)
+    assert np.isnan(err).all()                            # unknown, not a wall placed 1 cm too far
+    a = scan.angles_rad
+    beside = (np.sin(a) > 0.9)
+    assert not scan.no_return[beside].any()               # unknown is not "nothing there": nothing is cleared
+    farther = _beside_wall_error_m(Projector(ProjectionConfig()).project(_side_wall_revolution(0.42)), 0.42)
+    assert np.isfinite(farther).mean() > 0.9 and abs(np.nanmean(farther)) < 0.003   # seen whole: measured
+
+
+def test_a_point_whose_bearing_falls_in_an_unknown_bin_outlives_the_ring():
+    memory = HitMemory(HitMemoryConfig(memory_revolutions=3, median_beams=1))
+    angles = -math.pi + (np.arange(720) + 0.5) * math.radians(0.5)
+    wall = (np.linspace(-0.2, 0.2, 41), np.full(41, 0.38))        # 9 cm beside the body: outside the box
+    ox, oy = np.zeros(41), np.zeros(41)
+    heading, ranges = np.arctan2(wall[1], wall[0]), np.hypot(*wall)
+    memory.add(ox, oy, heading, ranges, np.ones(41, bool), np.array([(0.0, 0.0, 0.0)]), BOX)
+    unknown = (angles, (angles > math.radians(50)) & (angles < math.radians(130)))
+    empty = np.zeros(0)
+    for _ in range(6):                                    # the wall's bins now cut: the scans return nothing there
+        memory.add(empty, empty, empty, empty, np.zeros(0, bool), np.array([(0.0, 0.0, 0.0)]), BOX, unknown)
+    pts = memory.points(0.0, 0.0)
+    assert len(pts) == 41 and pts.last_look.all() and memory.held == 41
+    seen = (angles, np.zeros(720, bool))                  # a scan that measures those bins again: they go
+    memory.add(empty, empty, empty, empty, np.zeros(0, bool), np.array([(0.0, 0.0, 0.0)]), BOX, seen)
+    assert memory.held == 0 and len(memory.points(0.0, 0.0)) == 0
+
+
+@pytest.mark.parametrize("sensor", ["packets"])
+def test_frontier_packets_seed7_turns_out_of_the_corner_without_contact(sensor):
+    """The first 60 s (contact at 50.8 s before the fix): no contact, the odometry within 3 cm."""
+    settings, sim = consistent(*load_config(None), sensor)
+    spec = RunSpec(map_yaml=CUT_MAP, explorer="frontier", seed=7, max_sim_s=60.0)
+    result = LockstepSim(spec, settings, sim).run()
+    assert result.world.collisions == [] and result.collisions == 0
+    assert result.odometry_drift_m < 0.03
+    assert result.curve[-1][1] > 0.3                      # it explored meanwhile
