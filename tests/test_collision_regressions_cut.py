@@ -101,3 +101,18 @@ def test_frontier_packets_seed7_turns_out_of_the_corner_without_contact(sensor):
     assert result.world.collisions == [] and result.collisions == 0
     assert result.odometry_drift_m < 0.03
     assert result.curve[-1][1] > 0.3                      # it explored meanwhile
+
+
+def test_a_point_held_in_an_unknown_sector_goes_once_it_is_far():
+    """A fixed unknown sector (say, behind a mast) holds what falls into it only while that is near the robot."""
+    memory = HitMemory(HitMemoryConfig(memory_revolutions=2, median_beams=1, keep_radius_m=3.0))
+    angles = -math.pi + (np.arange(720) + 0.5) * math.radians(0.5)
+    behind = (angles, np.abs(angles) > math.radians(170))        # the rear sector, every scan
+    memory.add(np.zeros(1), np.zeros(1), np.array([math.pi]), np.array([1.0]), np.ones(1, bool),
+               np.array([(0.0, 0.0, 0.0)]), BOX)                  # a point 1 m behind
+    empty = np.zeros(0)
+    for k in range(1, 5):                                         # driving straight ahead: it stays behind
+        memory.add(empty, empty, empty, empty, np.zeros(0, bool), np.array([(0.5 * k, 0.0, 0.0)]), BOX, behind)
+    assert memory.held == 1                                       # 3.0 m behind: still held
+    memory.add(empty, empty, empty, empty, np.zeros(0, bool), np.array([(2.5, 0.0, 0.0)]), BOX, behind)
+    assert memory.held == 0 and len(memory.points(2.5, 0.0)) == 0      # 3.5 m: no footprint matter

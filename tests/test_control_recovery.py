@@ -155,3 +155,26 @@ def test_config_checks():
         RecoveryConfig(speed_mps=0.0)
     with pytest.raises(ValueError):
         RecoveryConfig(repeat_radius_m=-0.1)
+
+
+@pytest.mark.parametrize("width_m,yaw_deg", [(0.75, 15.0), (0.80, 15.0), (0.80, 25.0)])
+def test_nose_in_to_a_wall_of_a_narrow_passage_it_backs_while_turning_away(width_m, yaw_deg):
+    """A passage narrower than the circumscribed circle (0.84 m), the nose's corner 1 cm from one wall: the first
+    motion backs (or creeps forward) while turning away from that wall, towards the passage's axis; none repeats
+    from the same pose."""
+    cells = int(round(width_m / RES))
+    tri = np.full((80, 120), OCCUPIED, np.uint8)
+    tri[40:40 + cells, :] = FREE                            # the passage: y in [2.0, 2.0 + width)
+    yaw = math.radians(yaw_deg)
+    top = 2.0 + cells * RES
+    pose = Pose2D(0.0, 3.0, top - 0.01 - (A * math.sin(yaw) + B * math.cos(yaw)), yaw)
+    assert not touches(tri, pose.x_m, pose.y_m, yaw) and touches(tri, pose.x_m, pose.y_m, yaw, pad=0.02)
+    rec = Recovery()
+    motions = [rec.choose(snap(tri), pose, t, desired_yaw_rad=0.0) for t in (0.0, 6.0)]
+    first = motions[0]
+    assert first is not None and first.omega_radps < 0.0    # turning away from the wall (clockwise, yaw -> 0)
+    assert first.v_mps < 0.0 or yaw_deg > 20.0              # backing, unless the rear has no room at 25 deg
+    assert motions[1] is None or motions[1].name != first.name
+    path = arc(pose, first.v_mps, first.omega_radps, first.duration_s)
+    assert not any(touches(tri, *p) for p in path[::4])
+    assert abs(path[-1][2]) < yaw                           # ends nearer the passage's axis
