@@ -116,3 +116,21 @@ def test_a_point_held_in_an_unknown_sector_goes_once_it_is_far():
     assert memory.held == 1                                       # 3.0 m behind: still held
     memory.add(empty, empty, empty, empty, np.zeros(0, bool), np.array([(2.5, 0.0, 0.0)]), BOX, behind)
     assert memory.held == 0 and len(memory.points(2.5, 0.0)) == 0      # 3.5 m: no footprint matter
+
+
+def test_unknown_bins_are_found_by_bearing_on_regular_and_irregular_scans():
+    from runtime.mapping.hits import _in_unknown_bins
+    angles = -math.pi + (np.arange(720) + 0.5) * math.radians(0.5)
+    unknown = (angles > math.radians(50)) & (angles < math.radians(130))
+    rng = np.random.default_rng(1)
+    q = rng.uniform(-3.0, 3.0, (2000, 2))
+    pose = np.array([0.2, -0.1, 0.7])
+    regular = _in_unknown_bins(q[:, 0], q[:, 1], pose, angles, unknown)
+    irregular = _in_unknown_bins(q[:, 0], q[:, 1], pose, angles + 1e-6, unknown)      # the searchsorted path
+    c, s = math.cos(0.7), math.sin(0.7)
+    u = c * (q[:, 0] - 0.2) + s * (q[:, 1] + 0.1)
+    v = -s * (q[:, 0] - 0.2) + c * (q[:, 1] + 0.1)
+    bearing = np.degrees(np.arctan2(v, u))
+    clear_of_edges = (np.abs(bearing - 50) > 0.3) & (np.abs(bearing - 130) > 0.3)
+    np.testing.assert_array_equal(regular, irregular)
+    np.testing.assert_array_equal(regular[clear_of_edges], ((bearing > 50) & (bearing < 130))[clear_of_edges])

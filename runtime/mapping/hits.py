@@ -37,6 +37,7 @@ of the per-beam noise, and a convex corner's tip moves back by at most one bin's
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -91,10 +92,15 @@ class BlindRegion:
 
 def _in_unknown_bins(qx: np.ndarray, qy: np.ndarray, pose: np.ndarray, angles_rad: np.ndarray,
                      unknown: np.ndarray) -> np.ndarray:
-    """Which points' bearings from ``pose`` (x, y, yaw) fall nearest to an unknown bin of the scan."""
+    """Which points' bearings from ``pose`` (x, y, yaw) fall in (nearest to) an unknown bin of the scan."""
     u, v = _body_frame(qx, qy, *pose)
     bearing = np.arctan2(v, u)
     n = angles_rad.shape[0]
+    width = 2.0 * math.pi / n
+    regular = n > 1 and abs(angles_rad[0] + math.pi - 0.5 * width) < 1e-9 \
+        and abs(angles_rad[-1] - math.pi + 0.5 * width) < 1e-9
+    if regular:                                          # the projection's bins: the index is arithmetic
+        return unknown[np.floor((bearing + math.pi) / width).astype(np.int64) % n]
     j = np.searchsorted(angles_rad, bearing) % n
     i = (j - 1) % n
     di = np.abs(np.remainder(bearing - angles_rad[i] + np.pi, 2 * np.pi) - np.pi)
@@ -190,7 +196,9 @@ class HitMemory:
                 for x, y, yaw in poses:
                     unseen |= blind.contains(qx, qy, x, y, yaw)
                 if unknown is not None and np.any(unknown[1]):
-                    unseen |= _in_unknown_bins(qx, qy, poses[-1], *unknown)
+                    ask = np.flatnonzero(last & ~unseen)     # only a last look can stay one
+                    if ask.size:
+                        unseen[ask] = _in_unknown_bins(qx[ask], qy[ask], poses[-1], *unknown)
                 last = last & unseen
                 # a blind point inside the body is no obstacle (the robot stands there): not held beyond the ring
                 held = expired & last
