@@ -13,6 +13,14 @@ bin whose nearest return lies within ``cut_window_m`` (3 cm) of where its rays l
 is unknown; and in mapping/hits.py: a kept point whose bearing falls in an unknown bin was not seen by that scan,
 so the last clean look at the wall is held while the robot stands beside it. After: window minus truth, median
 +0.6 mm, max +4.6 mm over the same 80 s; the run has no contact.
+
+dm_train_img_2584_c10 and dm_train_img_3387, ``rrt``, ``packets``, seed 7 (found by the packets sweep on that fix,
+122ed33; 5 and 4 contacts): a convex corner's tip 3 mm outside the self box beside the flank. Its bins had no
+return at all (the driver's filter dropped the wall's returns inside the box, the wall blocked the floor beyond),
+so the projection called them "no return": the grid cleared through the wall, and the hit memory counted the
+tip's held points as seen again; they left the ring 2 s later, and DWA turned the flank onto the tip. Fixed in
+mapping/projection.py: a bin without returns is "no return" only where the floor answered in it
+(``no_return_needs_floor``); else unknown. Both runs: 0 contacts.
 """
 from __future__ import annotations
 

@@ -14,10 +14,18 @@ from runtime.messages import BASE_LINK, LIDAR, PointCloud, Revolution
 from mapping_scenes import constant_velocity, revolution, room
 
 
-def cloud_rev(x, y, z, t=None, frame=BASE_LINK) -> Revolution:
+def cloud_rev(x, y, z, t=None, frame=BASE_LINK, floor: bool = True) -> Revolution:
+    """The given returns, plus (``floor``) a ring of floor returns 2 m out in every direction, as the VLP-16's
+    downward lasers give where nothing near blocks them (a bin with no return at all is unknown)."""
     x, y, z = (np.asarray(v, dtype=np.float32) for v in (x, y, z))
+    t = np.zeros(len(x)) if t is None else np.asarray(t, dtype=np.float64)
+    if floor:
+        a = np.linspace(-math.pi, math.pi, 3600, endpoint=False) + 1e-4
+        x = np.concatenate((x, (2.0 * np.cos(a)).astype(np.float32)))
+        y = np.concatenate((y, (2.0 * np.sin(a)).astype(np.float32)))
+        z = np.concatenate((z, np.zeros(len(a), np.float32)))
+        t = np.concatenate((t, np.full(len(a), t.max() if len(t) else 0.0)))
     n = len(x)
-    t = np.zeros(n) if t is None else np.asarray(t, dtype=np.float64)
     pts = PointCloud(stamp_s=1.0, x_m=x, y_m=y, z_m=z, intensity=np.zeros(n, np.uint8), ring=np.zeros(n, np.uint8),
                      laser=np.zeros(n, np.uint8), toh_s=t, return_kind=np.ones(n, np.uint8), frame=frame)
     return Revolution(stamp_s=1.0, index=0, start_s=0.9, end_s=1.0, points=pts, t_host_s=t)
@@ -98,7 +106,7 @@ def test_bins_without_points_get_interpolated_times():
 
 
 def test_lidar_frame_needs_a_mount_and_uses_it():
-    rev = cloud_rev([2.0], [0.0], [0.0], frame=LIDAR)          # sensor-frame point at the sensor's height
+    rev = cloud_rev([2.0], [0.0], [0.0], frame=LIDAR, floor=False)   # a sensor-frame point at its height
     with pytest.raises(ProjectionError, match="lidar"):
         Projector().project(rev)
     scan = Projector(ProjectionConfig(bin_width_deg=1.0), mount=Transform3D(x_m=0.1, z_m=0.4)).project(rev)
@@ -132,3 +140,18 @@ def test_a_bins_range_is_its_nearest_surface_denoised():
     k = bin_of(Projector(ProjectionConfig(bin_width_deg=1.0)), 0.002)
     assert abs(denoised.ranges_m[k] - 2.0) < 0.006
     assert bare.ranges_m[k] == pytest.approx(np.hypot(x[:40], y[:40]).min(), abs=1e-6) and bare.ranges_m[k] < 1.975
+
+
+def test_a_bin_with_no_return_at_all_is_unknown_not_free():
+    """The lidar driver's self filter drops a wall inside its box: its bins come empty, floor returns included
+    (the wall blocks the downward lasers too). Not "no return": that cleared the grid through the wall."""
+    p = Projector(ProjectionConfig(bin_width_deg=1.0))
+    a = np.linspace(-math.pi, math.pi, 3600, endpoint=False) + 1e-4
+    a = a[(a < math.radians(-100)) | (a > math.radians(-80))]         # a wall beside the right side blocks these
+    rev = cloud_rev(2.0 * np.cos(a), 2.0 * np.sin(a), np.zeros(len(a)), floor=False)
+    scan = p.project(rev)
+    right = (scan.angles_rad > math.radians(-99)) & (scan.angles_rad < math.radians(-81))
+    assert right.sum() == 18 and not scan.no_return[right].any() and np.isnan(scan.ranges_m[right]).all()
+    assert scan.no_return[np.abs(scan.angles_rad + math.pi / 2) > math.radians(12)].all()
+    trusting = Projector(ProjectionConfig(bin_width_deg=1.0, no_return_needs_floor=False)).project(rev)
+    assert trusting.no_return[right].all()

@@ -32,6 +32,8 @@ class ProjectionConfig:
     cut_window_m: float = 0.03     # a bin whose nearest return lies less than this beyond the self box or the
                                    # minimum range is unknown: the lidar's self filter may have dropped the near
                                    # half of that surface's noise (2 sigma of the VLP-16's); 0 = off
+    no_return_needs_floor: bool = True  # a bin without returns is "no return" only where the floor answered in
+                                        # it (else something inside the self box blocked it: unknown)
     # The robot's own body in base_link (Scout-Mini 0.612 x 0.580 m plus a margin for cables and mounts). Returns
     # inside it are dropped; a bin whose in-band returns all hit the body is occluded (NaN), never "no return".
     self_x_m: tuple[float, float] = (-0.36, 0.36)

@@ -21,6 +21,12 @@ Per azimuth bin (``bin_width_deg``, bin b covers [-pi + b*w, -pi + (b+1)*w), rep
   (dm_train_img_37_s140, ``frontier``, ``packets``: tests/test_collision_regressions.py). The dropped returns
   never reach this stage, so the test is geometric. Unknown, the bin marks and clears nothing, and the points the
   hit memory holds from before stand in (mapping/hits.py);
+- no return at all, not even from the floor beyond the body (``no_return_needs_floor``): unknown too. The lidar
+  driver's self filter drops the returns inside its box before they get here, so a wall within ~5 cm of the body
+  leaves its bins empty, and as "no return" they cleared the grid through the wall and told the hit memory the
+  wall's held points had been seen again: a convex corner's tip beside the flank vanished 2 s later and DWA
+  turned the flank onto it (dm_train_img_2584_c10, ``rrt``, ``packets``). The downward lasers reach the floor from
+  1.5 m (at the 0.4 m mount): a bin whose floor returns came back had nothing nearer in the way;
 - otherwise ``no_return`` (nothing within the effective range: the full-mapping input).
 
 Per-bin time: the mean host time of the in-band points in the bin, interpolated (periodically, over bin index)
@@ -85,10 +91,22 @@ class Projector:
             ranges[cut] = np.nan
             occluded |= cut
         has_range = np.isfinite(ranges)
+        if c.no_return_needs_floor:
+            occluded |= ~has_range & ~self._floor_seen(x, y, z)
         no_return = ~has_range & ~occluded
         bin_t = self._bin_times(b, t[idx], start_s, end_s)
         return PlanarScan(stamp_s=stamp_s, angles_rad=self.angles_rad, ranges_m=ranges, no_return=no_return,
                           max_range_m=c.max_range_m, t_s=bin_t)
+
+    def _floor_seen(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Per bin: whether any return below the height band (the floor) came back in it."""
+        below = np.flatnonzero(z < self.config.z_min_m)
+        seen = np.zeros(self.n_bins, dtype=bool)
+        if below.size:
+            with np.errstate(invalid="ignore"):
+                b = ((np.arctan2(y[below], x[below]) + math.pi) * (1.0 / self.bin_width_rad)).astype(np.int64)
+            seen[np.clip(b, 0, self.n_bins - 1)] = True
+        return seen
 
     def _bin_times(self, b: np.ndarray, t: np.ndarray, start_s: float, end_s: float) -> np.ndarray | None:
         """Firing time per bin: the time of an in-band point in it (points of one bin fire within ~0.14 ms of
