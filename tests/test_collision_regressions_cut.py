@@ -38,6 +38,7 @@ from runtime.mapping.projection import Projector
 from runtime.messages import BASE_LINK, PointCloud, Revolution
 
 CUT_MAP = Path(__file__).resolve().parent / "fixtures" / "maps" / "dm_train_img_37_s140.yaml"
+TIP_MAP = Path(__file__).resolve().parent / "fixtures" / "maps" / "dm_train_img_2584_c10.yaml"
 BOX = BlindRegion((-0.36, 0.36), (-0.34, 0.34), 0.3, 0.306, 0.29)
 
 
@@ -142,3 +143,12 @@ def test_unknown_bins_are_found_by_bearing_on_regular_and_irregular_scans():
     clear_of_edges = (np.abs(bearing - 50) > 0.3) & (np.abs(bearing - 130) > 0.3)
     np.testing.assert_array_equal(regular, irregular)
     np.testing.assert_array_equal(regular[clear_of_edges], ((bearing > 50) & (bearing < 130))[clear_of_edges])
+
+
+def test_rrt_packets_seed7_passes_the_corner_tip_beside_its_flank_without_contact():
+    """The first 50 s (contact at 45.6 s before the fix, the tip 3 mm outside the self box): no contact."""
+    settings, sim = consistent(*load_config(None), "packets")
+    spec = RunSpec(map_yaml=TIP_MAP, explorer="rrt", seed=7, max_sim_s=50.0)
+    result = LockstepSim(spec, settings, sim).run()
+    assert result.world.collisions == [] and result.collisions == 0
+    assert result.odometry_drift_m < 0.03
