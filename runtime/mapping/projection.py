@@ -91,7 +91,7 @@ class Projector:
             ranges[cut] = np.nan
             occluded |= cut
         has_range = np.isfinite(ranges)
-        if c.no_return_needs_floor:
+        if c.no_return_needs_floor and (~has_range & ~occluded).any():
             occluded |= ~has_range & ~self._floor_seen(x, y, z)
         no_return = ~has_range & ~occluded
         bin_t = self._bin_times(b, t[idx], start_s, end_s)
@@ -100,12 +100,10 @@ class Projector:
 
     def _floor_seen(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Per bin: whether any return below the height band (the floor) came back in it."""
-        below = np.flatnonzero(z < self.config.z_min_m)
-        seen = np.zeros(self.n_bins, dtype=bool)
-        if below.size:
-            with np.errstate(invalid="ignore"):
-                b = ((np.arctan2(y[below], x[below]) + math.pi) * (1.0 / self.bin_width_rad)).astype(np.int64)
-            seen[np.clip(b, 0, self.n_bins - 1)] = True
+        seen = np.zeros(self.n_bins, dtype=np.bool_)
+        _mark_floor_bins(np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64),
+                         np.ascontiguousarray(z, dtype=np.float64), float(self.config.z_min_m),
+                         1.0 / self.bin_width_rad, seen)
         return seen
 
     def _bin_times(self, b: np.ndarray, t: np.ndarray, start_s: float, end_s: float) -> np.ndarray | None:
@@ -138,6 +136,37 @@ def blind_edge(config: ProjectionConfig, bin_width_rad: float) -> np.ndarray:
     exit_m = np.maximum(np.minimum(tx, ty), 0.0)        # where the edge ray leaves the box (0: origin outside)
     edge = np.maximum(exit_m[:-1], exit_m[1:])
     return np.maximum(edge, config.min_range_m)
+
+
+@numba.njit(cache=True, nogil=True)
+def _mark_floor_bins(x, y, z, z_min, inv_width, seen):  # pragma: no cover - compiled
+    """``seen[b] = True`` for each bin b holding a return below ``z_min`` (NaN points never match). The azimuth
+    is a polynomial atan2 (error < 0.002 rad, a quarter of a 0.5 deg bin): a floor point near a bin's edge may
+    count for its neighbour, which sees the same floor; math.atan2 was most of this pass's 0.25 ms."""
+    n = seen.shape[0]
+    for i in range(x.shape[0]):
+        if z[i] < z_min:
+            b = int((_atan2_approx(y[i], x[i]) + math.pi) * inv_width)
+            if b >= n:
+                b = n - 1
+            if b >= 0:
+                seen[b] = True
+
+
+@numba.njit(cache=True, nogil=True)
+def _atan2_approx(y, x):  # pragma: no cover - compiled
+    ax, ay = abs(x), abs(y)
+    if ax == 0.0 and ay == 0.0:
+        return 0.0
+    if ax >= ay:
+        q = ay / ax
+        a = 0.7853981633974483 * q - q * (q - 1.0) * (0.2447 + 0.0663 * q)
+    else:
+        q = ax / ay
+        a = 1.5707963267948966 - (0.7853981633974483 * q - q * (q - 1.0) * (0.2447 + 0.0663 * q))
+    if x < 0.0:
+        a = math.pi - a
+    return -a if y < 0.0 else a
 
 
 @numba.njit(cache=True, nogil=True)
