@@ -18,15 +18,16 @@ Per azimuth bin (``bin_width_deg``, bin b covers [-pi + b*w, -pi + (b+1)*w), rep
   leave the self box or the minimum range): unknown too. A wall a few cm beside the body straddles the box's edge,
   the lidar driver's self filter (the same box) drops its near noise, and the mean of what is left lay ~1-2 cm
   behind the wall, the footprint test's points with it: the robot, 1 cm from what it measured, met the wall
-  (dm_train_img_37_s140, ``frontier``, ``packets``: tests/test_collision_regressions.py). The dropped returns
+  (dm_train_img_37_s140, ``frontier``, ``packets``: tests/test_collision_regressions_cut.py). The dropped returns
   never reach this stage, so the test is geometric. Unknown, the bin marks and clears nothing, and the points the
   hit memory holds from before stand in (mapping/hits.py);
 - no return at all, not even from the floor beyond the body (``no_return_needs_floor``): unknown too. The lidar
   driver's self filter drops the returns inside its box before they get here, so a wall within ~5 cm of the body
   leaves its bins empty, and as "no return" they cleared the grid through the wall and told the hit memory the
   wall's held points had been seen again: a convex corner's tip beside the flank vanished 2 s later and DWA
-  turned the flank onto it (dm_train_img_2584_c10, ``rrt``, ``packets``). The downward lasers reach the floor from
-  1.5 m (at the 0.4 m mount): a bin whose floor returns came back had nothing nearer in the way;
+  turned the flank onto it (dm_train_img_2584_c10, ``rrt``, ``packets``: the same test file). The downward
+  lasers reach the floor from 1.5 m (at the 0.4 m mount): a bin whose floor returns came back had nothing nearer
+  in the way;
 - otherwise ``no_return`` (nothing within the effective range: the full-mapping input).
 
 Per-bin time: the mean host time of the in-band points in the bin, interpolated (periodically, over bin index)
