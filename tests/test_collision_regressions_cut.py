@@ -28,7 +28,6 @@ import math
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from drivers.sim.harness.lockstep import LockstepSim, RunSpec
 from drivers.sim.harness.runs import consistent, load_config
@@ -101,10 +100,9 @@ def test_a_point_whose_bearing_falls_in_an_unknown_bin_outlives_the_ring():
     assert memory.held == 0 and len(memory.points(0.0, 0.0)) == 0
 
 
-@pytest.mark.parametrize("sensor", ["packets"])
-def test_frontier_packets_seed7_turns_out_of_the_corner_without_contact(sensor):
+def test_frontier_packets_seed7_turns_out_of_the_corner_without_contact():
     """The first 60 s (contact at 50.8 s before the fix): no contact, the odometry within 3 cm."""
-    settings, sim = consistent(*load_config(None), sensor)
+    settings, sim = consistent(*load_config(None), "packets")
     spec = RunSpec(map_yaml=CUT_MAP, explorer="frontier", seed=7, max_sim_s=60.0)
     result = LockstepSim(spec, settings, sim).run()
     assert result.world.collisions == [] and result.collisions == 0
