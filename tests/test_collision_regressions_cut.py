@@ -21,6 +21,12 @@ so the projection called them "no return": the grid cleared through the wall, an
 tip's held points as seen again; they left the ring 2 s later, and DWA turned the flank onto the tip. Fixed in
 mapping/projection.py: a bin without returns is "no return" only where the floor answered in it
 (``no_return_needs_floor``); else unknown. Both runs: 0 contacts.
+
+he_06bc431757c382d508e2559e868c05c6, ``frontier``, ``packets``, seed 7 (the sweep on that fix, 33c26b2; 9 contacts):
+at 58.9 s, at 0.7 m/s and -1 rad/s with the nominal 2 cm padding clear, the flank met a wall's tip that lay
+between two of the rollout's samples (one per 5 cm of corner travel); with 2 cm sampling the run has none. Fixed
+in control/controller.py: the chosen rollout is checked again every ``verify_spacing_m`` (1 cm) of corner travel
+before it is sent, and vetoed if it touches (one short arc per cycle, not every rollout at 1 cm).
 """
 from __future__ import annotations
 
@@ -38,6 +44,7 @@ from runtime.messages import BASE_LINK, PointCloud, Revolution
 
 CUT_MAP = Path(__file__).resolve().parent / "fixtures" / "maps" / "dm_train_img_37_s140.yaml"
 TIP_MAP = Path(__file__).resolve().parent / "fixtures" / "maps" / "dm_train_img_2584_c10.yaml"
+FAST_MAP = Path(__file__).resolve().parent / "fixtures" / "maps" / "he_06bc431757c382d508e2559e868c05c6.yaml"
 BOX = BlindRegion((-0.36, 0.36), (-0.34, 0.34), 0.3, 0.306, 0.29)
 
 
@@ -147,6 +154,15 @@ def test_rrt_packets_seed7_passes_the_corner_tip_beside_its_flank_without_contac
     """The first 50 s (contact at 45.6 s before the fix, the tip 3 mm outside the self box): no contact."""
     settings, sim = consistent(*load_config(None), "packets")
     spec = RunSpec(map_yaml=TIP_MAP, explorer="rrt", seed=7, max_sim_s=50.0)
+    result = LockstepSim(spec, settings, sim).run()
+    assert result.world.collisions == [] and result.collisions == 0
+    assert result.odometry_drift_m < 0.03
+
+
+def test_frontier_packets_seed7_turning_fast_past_a_tip_checks_between_the_samples():
+    """The first 60 s (contact at 58.9 s without the verification): no contact."""
+    settings, sim = consistent(*load_config(None), "packets")
+    spec = RunSpec(map_yaml=FAST_MAP, explorer="frontier", seed=7, max_sim_s=60.0)
     result = LockstepSim(spec, settings, sim).run()
     assert result.world.collisions == [] and result.collisions == 0
     assert result.odometry_drift_m < 0.03

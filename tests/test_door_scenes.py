@@ -134,7 +134,7 @@ def test_on_a_5_cm_map_a_065_m_corridor_is_closed_to_the_ceiling_and_a_070_m_one
     DoorScene("corner_door", 0.70, 10.0),            # was 68.5 s and 6 recoveries (the axis 18 degrees off)
     DoorScene("corner_door", 0.70, 0.0, 0.025),      # was 45.6 s and 3 recoveries (a stop where it cannot turn)
 ], ids=lambda s: s.name)
-def test_a_corner_door_is_driven_through_along_its_wall_without_a_recovery(tmp_path, scene):
+def test_a_corner_door_is_driven_through_along_its_wall_with_at_most_two_recoveries(tmp_path, scene):
     """A door whose jamb is flush with the rooms' side wall (he_1605d751's top room): 0.35 m from that wall on the
     door's axis the robot can turn nowhere, so the lead-in is a long straight run along it and no entry stops the
     robot there (planning/lead_in.py)."""
@@ -142,7 +142,9 @@ def test_a_corner_door_is_driven_through_along_its_wall_without_a_recovery(tmp_p
     assert result.collisions == 0
     times = [t for t, x, y in result.trajectory[:, :3] if scene.far_side(x, y)]
     assert times and times[0] <= 30.0, (result.termination, result.runtime.autonomy.recoveries)
-    assert result.runtime.autonomy.recoveries <= 1
+    # 2 at 0 deg / 2.5 cm since the chosen rollout is checked at 1 cm (controller.py, ``_verified_best``): a
+    # rollout its 5 cm samples passed touched the jamb between two of them, and was refused
+    assert result.runtime.autonomy.recoveries <= 2
 
 
 @pytest.mark.parametrize("scene", [

@@ -31,6 +31,8 @@ class ControllerConfig:
                                         # the rear corner 3 cm towards a wall 4 cm away; these allow the 2-4 m
                                         # radius arcs that leave a wall the robot drives along (a corner door)
     sample_spacing_m: float = 0.0       # max footprint-corner travel between collision samples; 0 = map resolution
+    verify_spacing_m: float = 0.01      # the chosen rollout is checked again at this corner travel before it is
+                                        # sent (a wall's tip between two 5 cm samples; 0 = off)
     footprint_padding_m: float = 0.02   # added to each side of the 0.612 x 0.580 m rectangle
     padding_step_m: float = 0.01        # the ladder of paddings tried at the current pose when it touches
     squeeze_padding_m: float = 0.01     # where the cheapest legal target at this cycle's padding is a creep,
@@ -66,8 +68,9 @@ class ControllerConfig:
             raise ValueError("v_samples and omega_samples must be >= 2")
         if not all(f > 0 for f in self.fine_omega_radps):
             raise ValueError(f"fine_omega_radps must be > 0 (got {self.fine_omega_radps})")
-        if self.sample_spacing_m < 0 or self.footprint_padding_m < 0 or self.in_place_v_mps < 0:
-            raise ValueError("sample_spacing_m, footprint_padding_m and in_place_v_mps must be >= 0")
+        if self.sample_spacing_m < 0 or self.footprint_padding_m < 0 or self.in_place_v_mps < 0 \
+                or self.verify_spacing_m < 0:
+            raise ValueError("sample_spacing_m, verify_spacing_m, footprint_padding_m and in_place_v_mps must be >= 0")
         positive("padding_step_m", self.padding_step_m)
         if not self.squeeze_padding_m >= -self.escape_depth_m:       # at or above the padding: never squeezes
             raise ValueError(f"squeeze_padding_m must be >= -escape_depth_m (got {self.squeeze_padding_m})")

@@ -172,23 +172,43 @@ class DwaController:
             pad = cfg.squeeze_padding_m        # nothing but a creep clears this padding: squeeze (see step 6)
             squeezed = self._evaluate(snapshot, pose, (v0, w0), path, rollouts, obstacles, pad, now)
             scan, veto, total, scaled = squeezed
+        best = self._verified_best(obstacles, pose, (v0, w0), v, w, pad, veto, total)    # vetoes what fails
         legal = veto == 0
         counts = np.bincount(veto, minlength=len(self.veto_names))
         tally = {self.veto_names[c]: int(n) for c, n in enumerate(counts) if c and n}
         common = dict(stamp_s=now, window=window, target_window=targets, v_mps=v, omega_radps=w, total_cost=total,
                       veto_code=veto, veto_names=self.veto_names, veto_tally=tally, critic_costs=scaled,
                       first_hit=scan.first_hit, padding_m=pad, t_s=rollouts.t_s)
-        if not legal.any():
+        if best is None:
             self._observe(0.0, 0.0, pose, now)
             failure = NoLegalTrajectory(stamp_s=now, candidates=len(v), tally=tally)
             return zero, DwaDebug(status="no_legal_trajectory", failure=failure, **common)
-        best = int(np.argmin(total))
         self._observe(float(v[best]), float(w[best]), pose, now)
         xy = np.column_stack((rollouts.x_m[best], rollouts.y_m[best]))
         cv, cw = gen.first_command((v0, w0), float(v[best]), float(w[best]), cfg.control_period_s)
         cmd = VelocityCommand(stamp_s=now, v_mps=cv, omega_radps=cw)
         return cmd, DwaDebug(status="ok", chosen=best, chosen_xy_m=xy, chosen_yaw_rad=rollouts.yaw_rad[best].copy(),
                              **common)
+
+    def _verified_best(self, obstacles: ObstacleWindow, pose: Pose2D, velocity: tuple[float, float], v: np.ndarray,
+                       w: np.ndarray, pad: float | None, veto: np.ndarray, total: np.ndarray) -> int | None:
+        """The cheapest legal rollout that also clears at ``verify_spacing_m``: the rollouts are sampled every
+        map cell of corner travel, and a wall's tip can lie between two samples (he_06bc4317, ``frontier``,
+        ``packets``: at 0.7 m/s and 1 rad/s the flank met a tip no sample touched, 9 contacts). Only the chosen
+        rollout (and the next if it fails) is resampled: one short arc per cycle, not all of them. A rollout that
+        fails is vetoed as a collision (``veto`` and ``total`` are updated in place)."""
+        spacing = self.config.verify_spacing_m
+        a, b = 0.5 * self.robot.length_m + (pad or 0.0), 0.5 * self.robot.width_m + (pad or 0.0)
+        fine = RampedTrajectoryGenerator(self.robot, self.config.horizon_s, spacing) if spacing > 0 else None
+        while np.isfinite(total).any():
+            best = int(np.argmin(total))
+            if fine is None:
+                return best
+            one = fine.rollouts(pose, velocity, v[best:best + 1], w[best:best + 1])
+            if scan_rollouts(obstacles, one.x_m, one.y_m, one.yaw_rad, a, b).first_hit[0] < 0:
+                return best
+            veto[best], total[best] = 1, np.inf
+        return None
 
     def rotate_in_place(self, snapshot: MapSnapshot, pose: Pose2D, velocity: tuple[float, float] | MotionState,
                         yaw_rad: float, now: float) -> VelocityCommand | None:
