@@ -11,6 +11,7 @@ is not met by the controller yet (see the table).
     .venv/bin/python -m pytest -m slow tests/test_door_sweep.py
     DOOR_SWEEP_LAYOUTS=two_rooms DOOR_SWEEP_ANGLES=0,10 DOOR_SWEEP_WIDTHS=0.60,0.66 ...   (a part of it)
     DOOR_SWEEP_SENSOR=packets ...      (the VLP-16's packets through the whole pipeline; out/door_sweep_packets/)
+    DOOR_SWEEP_OUT=DIR ...             (another folder: two processes, each its own layouts)
 """
 from __future__ import annotations
 
@@ -26,7 +27,8 @@ from drivers.sim.sim_config import SimSensorConfig
 from runtime.settings import Settings
 
 SENSOR = os.environ.get("DOOR_SWEEP_SENSOR", "scan2d")
-OUT = Path(__file__).resolve().parents[1] / "out" / ("door_sweep" if SENSOR == "scan2d" else f"door_sweep_{SENSOR}")
+OUT = Path(os.environ.get("DOOR_SWEEP_OUT") or Path(__file__).resolve().parents[1] / "out"
+           / ("door_sweep" if SENSOR == "scan2d" else f"door_sweep_{SENSOR}"))
 PADDED_BODY_M = 0.62
 LAYOUTS = os.environ.get("DOOR_SWEEP_LAYOUTS", "two_rooms,side_door,corner_door").split(",")
 ANGLES = [float(a) for a in os.environ.get("DOOR_SWEEP_ANGLES", "0,10,27,45").split(",")]
