@@ -107,13 +107,19 @@ def test_a_point_whose_bearing_falls_in_an_unknown_bin_outlives_the_ring():
     assert memory.held == 0 and len(memory.points(0.0, 0.0)) == 0
 
 
-def test_frontier_packets_seed7_turns_out_of_the_corner_without_contact():
-    """The first 60 s (contact at 50.8 s before the fix): no contact, the odometry within 3 cm."""
+def _packets_run_without_contact(map_yaml: Path, explorer: str, max_sim_s: float):
+    """A lock-step ``packets`` run, seed 7: no contact, the odometry within 3 cm (a contact makes it drift)."""
     settings, sim = consistent(*load_config(None), "packets")
-    spec = RunSpec(map_yaml=CUT_MAP, explorer="frontier", seed=7, max_sim_s=60.0)
+    spec = RunSpec(map_yaml=map_yaml, explorer=explorer, seed=7, max_sim_s=max_sim_s)
     result = LockstepSim(spec, settings, sim).run()
     assert result.world.collisions == [] and result.collisions == 0
     assert result.odometry_drift_m < 0.03
+    return result
+
+
+def test_frontier_packets_seed7_turns_out_of_the_corner_without_contact():
+    """The first 60 s (contact at 50.8 s before the fix)."""
+    result = _packets_run_without_contact(CUT_MAP, "frontier", 60.0)
     assert result.curve[-1][1] > 0.3                      # it explored meanwhile
 
 
@@ -151,18 +157,10 @@ def test_unknown_bins_are_found_by_bearing_on_regular_and_irregular_scans():
 
 
 def test_rrt_packets_seed7_passes_the_corner_tip_beside_its_flank_without_contact():
-    """The first 50 s (contact at 45.6 s before the fix, the tip 3 mm outside the self box): no contact."""
-    settings, sim = consistent(*load_config(None), "packets")
-    spec = RunSpec(map_yaml=TIP_MAP, explorer="rrt", seed=7, max_sim_s=50.0)
-    result = LockstepSim(spec, settings, sim).run()
-    assert result.world.collisions == [] and result.collisions == 0
-    assert result.odometry_drift_m < 0.03
+    """The first 50 s (contact at 45.6 s before the fix, the tip 3 mm outside the self box)."""
+    _packets_run_without_contact(TIP_MAP, "rrt", 50.0)
 
 
 def test_frontier_packets_seed7_turning_fast_past_a_tip_checks_between_the_samples():
-    """The first 60 s (contact at 58.9 s without the verification): no contact."""
-    settings, sim = consistent(*load_config(None), "packets")
-    spec = RunSpec(map_yaml=FAST_MAP, explorer="frontier", seed=7, max_sim_s=60.0)
-    result = LockstepSim(spec, settings, sim).run()
-    assert result.world.collisions == [] and result.collisions == 0
-    assert result.odometry_drift_m < 0.03
+    """The first 60 s (contact at 58.9 s without the verification)."""
+    _packets_run_without_contact(FAST_MAP, "frontier", 60.0)
