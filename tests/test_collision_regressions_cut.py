@@ -42,9 +42,12 @@ from runtime.mapping.hits import BlindRegion, HitMemory, HitMemoryConfig
 from runtime.mapping.projection import Projector
 from runtime.messages import BASE_LINK, PointCloud, Revolution
 
-CUT_MAP = Path(__file__).resolve().parent / "fixtures" / "maps" / "dm_train_img_37_s140.yaml"
-TIP_MAP = Path(__file__).resolve().parent / "fixtures" / "maps" / "dm_train_img_2584_c10.yaml"
-FAST_MAP = Path(__file__).resolve().parent / "fixtures" / "maps" / "he_06bc431757c382d508e2559e868c05c6.yaml"
+# In their own folder: the trainer's smoke tests train on tests/fixtures/maps/*.yaml, and dm_train_img_2584_c10 is
+# a validation map (configs/splits/dev_validation.txt), which would become their only validation map.
+COLLISIONS = Path(__file__).resolve().parent / "fixtures" / "maps" / "collisions"
+CUT_MAP = COLLISIONS / "dm_train_img_37_s140.yaml"
+TIP_MAP = COLLISIONS / "dm_train_img_2584_c10.yaml"
+FAST_MAP = COLLISIONS / "he_06bc431757c382d508e2559e868c05c6.yaml"
 BOX = BlindRegion((-0.36, 0.36), (-0.34, 0.34), 0.3, 0.306, 0.29)
 
 
