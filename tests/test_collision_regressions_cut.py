@@ -40,7 +40,9 @@ from drivers.sim.harness.runs import consistent, load_config
 from runtime.mapping.config import ProjectionConfig
 from runtime.mapping.hits import BlindRegion, HitMemory, HitMemoryConfig
 from runtime.mapping.projection import Projector
-from runtime.messages import BASE_LINK, PointCloud, Revolution
+from runtime.messages import Revolution
+
+from test_mapping_projection import cloud_rev
 
 # In their own folder: the trainer's smoke tests train on tests/fixtures/maps/*.yaml, and dm_train_img_2584_c10 is
 # a validation map (configs/splits/dev_validation.txt), which would become their only validation map.
@@ -62,12 +64,7 @@ def _side_wall_revolution(wall_y_m: float, seed: int = 0) -> Revolution:
     r = wall_y_m / np.sin(a) + rng.normal(0.0, 0.015, a.shape)
     x, y = r * np.cos(a), r * np.sin(a)
     kept = ~((np.abs(x) <= 0.36) & (np.abs(y) <= 0.34))
-    x, y, z = (v[kept].astype(np.float32) for v in (x, y, z))
-    n = len(x)
-    t = np.zeros(n)
-    pts = PointCloud(stamp_s=1.0, x_m=x, y_m=y, z_m=z, intensity=np.zeros(n, np.uint8), ring=np.zeros(n, np.uint8),
-                     laser=np.zeros(n, np.uint8), toh_s=t, return_kind=np.ones(n, np.uint8), frame=BASE_LINK)
-    return Revolution(stamp_s=1.0, index=0, start_s=0.9, end_s=1.0, points=pts, t_host_s=t)
+    return cloud_rev(x[kept], y[kept], z[kept])           # with the floor the downward lasers return
 
 
 def _beside_wall_error_m(scan, wall_y_m: float) -> np.ndarray:

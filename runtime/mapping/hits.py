@@ -206,9 +206,9 @@ class HitMemory:
                     last = last & ~(held & blind.in_body(qx, qy, *poses[-1]))
                     # nor one farther than keep_radius_m (no footprint matter; a fixed unknown sector, say behind
                     # a mast, would otherwise hold what passes into it for as long as the robot drives straight)
-                    px, py = poses[-1][0], poses[-1][1]
-                    far = (qx - px) ** 2 + (qy - py) ** 2 > self.config.keep_radius_m ** 2
-                    last = last & ~(held & far)
+                    h = np.flatnonzero(held & last)          # only the held are asked (the ring is most)
+                    far = (qx[h] - poses[-1][0]) ** 2 + (qy[h] - poses[-1][1]) ** 2 > self.config.keep_radius_m ** 2
+                    last[h[far]] = False
         keep = ~expired | last
         self._xy = np.concatenate((self._xy[keep], xy))
         self._mark = np.concatenate((self._mark[keep], mark))
