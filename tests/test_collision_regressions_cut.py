@@ -27,6 +27,13 @@ at 58.9 s, at 0.7 m/s and -1 rad/s with the nominal 2 cm padding clear, the flan
 between two of the rollout's samples (one per 5 cm of corner travel); with 2 cm sampling the run has none. Fixed
 in control/controller.py: the chosen rollout is checked again every ``verify_spacing_m`` (1 cm) of corner travel
 before it is sent, and vetoed if it touches (one short arc per cycle, not every rollout at 1 cm).
+
+dm_train_img_37_s140, ``rrt``, ``packets``, seed 7 (3-5 contacts on 33c26b2 and 26c7100): at 54.3 s the robot,
+having backed for 14 s with a convex wall tip 1.9 cm beside its flank (inside the self box all that time), turned
+in place and met it with its rear corner. The tip was known from one revolution 37 s old, whose points stop 3 cm
+short of it on one face and 6 cm on the other; the window's circle cleared by 1.5 cm, the truth's by -1 cm. Fixed
+in mapping/hits.py and control/footprint.py: a held point no revolution has seen for ``stale_revolutions`` (10 s)
+counts ``stale_margin_m`` (3 cm) bigger.
 """
 from __future__ import annotations
 
@@ -164,3 +171,9 @@ def test_rrt_packets_seed7_passes_the_corner_tip_beside_its_flank_without_contac
 def test_frontier_packets_seed7_turning_fast_past_a_tip_checks_between_the_samples():
     """The first 60 s (contact at 58.9 s without the verification)."""
     _packets_run_without_contact(FAST_MAP, "frontier", 60.0)
+
+
+def test_rrt_packets_seed7_turns_clear_of_a_tip_seen_once_long_ago():
+    """dm_train_img_37_s140, ``rrt``: the first 60 s (2 contacts from 54.5 s with ``stale_margin_m`` = 0: the
+    tip, seen by one revolution 37 s before and inside the self box since, was held 3 cm short)."""
+    _packets_run_without_contact(CUT_MAP, "rrt", 60.0)

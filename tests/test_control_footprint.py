@@ -236,3 +236,33 @@ def test_a_short_range_among_many_revolutions_is_not_the_wall_though_the_noise_s
     assert kept_short(replace(hits, support_points=3, mark_xy_m=xy)) == 3   # the rule before: 3 in a disc
     face = _window_points(ObstacleWindow.around(snap, 0.8, 1.0, 0.6))
     assert np.count_nonzero(np.abs(face[:, 0] - 1.0) < 0.03) >= 100    # the face's own points stay
+
+
+def test_a_stale_held_point_counts_its_margin_bigger_but_not_inside_the_body_nor_over_a_square():
+    """mapping/hits.py, "Stale points": a last look older than ``stale_before_rev`` is ringed by 8 points at
+    ``stale_margin_m``; a fresh one is the point alone."""
+    from dataclasses import replace
+    from runtime.mapping.hits import HitPoints
+    tri = np.full((40, 40), FREE, np.uint8)
+    tri[20, 22] = OCCUPIED                                   # a square no return explains: x 1.10-1.15, y 1.00-1.05
+    xy = np.array([[1.0, 1.0], [1.08, 1.02], [0.2, 0.2]])    # two held last looks, and the newest revolution
+    revs = np.array([50, 50, 200])
+    hits = HitPoints(xy, xy.copy(), revs, np.array([True, True, True]), stale_before_rev=100, stale_margin_m=0.03)
+    snap = replace(snapshot_of(tri), hits=hits)
+    stale = ObstacleWindow.around(snap, 0.8, 1.0, 0.6)
+    assert not stale.circle_clear(0.955, 1.0, 0.02)          # 1.5 cm from the ring's nearest point
+    fresh = ObstacleWindow.around(replace(snap, hits=replace(hits, stale_before_rev=40)), 0.8, 1.0, 0.6)
+    off = ObstacleWindow.around(replace(snap, hits=replace(hits, stale_margin_m=0.0)), 0.8, 1.0, 0.6)
+    assert fresh.circle_clear(0.955, 1.0, 0.02) and off.circle_clear(0.955, 1.0, 0.02)   # 4.5 cm from the point
+    assert not stale.circle_clear(1.17, 1.07, 0.03)          # the square's corner 2.8 cm off: still a square
+    assert not stale.circle_clear(1.08, 1.07, 0.025)         # the second point's ring, 2 cm off (in a free cell)
+    assert fresh.circle_clear(1.08, 1.07, 0.025)
+    # The robot 1.4 cm short of the stale point: the ring points inside its body are no obstacle (it stands there
+    # without touching anything), the rest still are.
+    body = (A, B, 0.0)
+    beside = ObstacleWindow.around(snap, 0.68, 1.0, 0.6, body=body)
+    assert not pose_collides(beside, 0.68, 1.0, 0.0, A, B)
+    assert pose_collides(ObstacleWindow.around(snap, 0.68, 1.0, 0.6), 0.68, 1.0, 0.0, A, B)
+    pts = _window_points(beside)
+    held = lambda q: bool(np.any(np.all(np.isclose(pts, q, atol=1e-9), axis=1)))   # noqa: E731
+    assert held((1.0, 1.03)) and held((1.0, 0.97)) and held((1.03, 1.0)) and not held((0.97, 1.0))

@@ -101,16 +101,14 @@ class ObstacleWindow:
         hits = snapshot.hits if use_points and snapshot.hits is not None else HitPoints.empty()
         ox, oy = geo.origin_x_m + x0 * res, geo.origin_y_m + y0 * res
         start = np.zeros(size * size + 1, dtype=np.int64)
-        uv = np.empty((len(hits), 2))
         inside = None
         if body is not None and len(hits):
-            a, b, yaw = body
-            dx, dy = hits.xy_m[:, 0] - x_m, hits.xy_m[:, 1] - y_m
-            c, s = math.cos(yaw), math.sin(yaw)
-            inside = (np.abs(c * dx + s * dy) < a) & (np.abs(-s * dx + c * dy) < b)
+            inside = _in_rectangle(hits.xy_m, x_m, y_m, body)
+        ring = _stale_rings(hits, inside, x_m, y_m, body, radius_m + 2 * res)
+        uv = np.empty((len(hits) + len(ring), 2))
         _build_window(snapshot.tri, snapshot.cost, y0, x0, bool(unknown_is_obstacle), np.float32(res), occ, cost,
                       nxt, dist, hits.xy_m, hits.mark_xy_m, hits.rev, hits.last_look, ox, oy, res, start, uv,
-                      float(hits.support_m), int(hits.support_points), inside)
+                      float(hits.support_m), int(hits.support_points), inside, ring)
         return cls(occ=occ, dist_m=dist, origin_x_m=ox, origin_y_m=oy, resolution_m=res, next_occ=nxt, cost=cost,
                    point_start=start, point_uv=uv[:start[-1]])
 
@@ -171,6 +169,34 @@ class ObstacleWindow:
             return True          # the nearest occupied centre is that far from the cell: no square is closer
         return bool(_circle_clear(self.occ, self.next_occ, self.point_start, self.point_uv,
                                   (x_m - self.origin_x_m) / res, (y_m - self.origin_y_m) / res, radius_m / res))
+
+
+RING_DIRECTIONS = np.stack([np.cos(np.arange(8) * math.pi / 4), np.sin(np.arange(8) * math.pi / 4)], axis=1)
+
+
+def _in_rectangle(xy: np.ndarray, x_m: float, y_m: float, body: tuple[float, float, float]) -> np.ndarray:
+    """Which points lie inside the rectangle (half length, half width, yaw) centred at (x_m, y_m)."""
+    a, b, yaw = body
+    dx, dy = xy[:, 0] - x_m, xy[:, 1] - y_m
+    c, s = math.cos(yaw), math.sin(yaw)
+    return (np.abs(c * dx + s * dy) < a) & (np.abs(-s * dx + c * dy) < b)
+
+
+def _stale_rings(hits: HitPoints, inside: np.ndarray | None, x_m: float, y_m: float,
+                 body: tuple[float, float, float] | None, reach_m: float) -> np.ndarray:
+    """(R, 2): 8 points at ``hits.stale_margin_m`` round each stale point within ``reach_m`` (a square) of
+    (x_m, y_m) that is an obstacle here (not inside ``body``), less those inside ``body``: a stale point counts
+    that much bigger (mapping/hits.py, "Stale points"). An octagon of points: a straight edge comes no nearer the
+    point than 0.92 of the margin, and the kernels stay as they are."""
+    if hits.stale_margin_m <= 0 or not len(hits):
+        return np.zeros((0, 2))
+    use = hits.stale & (np.abs(hits.xy_m[:, 0] - x_m) <= reach_m) & (np.abs(hits.xy_m[:, 1] - y_m) <= reach_m)
+    if inside is not None:
+        use &= ~inside
+    if not use.any():
+        return np.zeros((0, 2))
+    ring = (hits.xy_m[use][:, None, :] + hits.stale_margin_m * RING_DIRECTIONS[None]).reshape(-1, 2)
+    return ring if body is None else ring[~_in_rectangle(ring, x_m, y_m, body)]
 
 
 @numba.njit(cache=True, nogil=True)

@@ -19,13 +19,16 @@ UNKNOWN_COST = 255       # MapSnapshot.cost of an unknown cell (the map stage's 
 
 @numba.njit(cache=True, nogil=True)
 def _build_window(tri, cost_src, y0, x0, unknown_is_obstacle, res32, occ, cost, nxt, dist, hxy, hmark, hrev, hlast,
-                  ox, oy, res, start, uv, support_m=0.0, support_points=0, inside=None):  # pragma: no cover
+                  ox, oy, res, start, uv, support_m=0.0, support_points=0, inside=None,
+                  ring=None):  # pragma: no cover
     """One pass for ``ObstacleWindow.around``: the crop of ``tri`` (cells beyond the map free, or occupied with
     ``unknown_is_obstacle``) as 0/1 ``occ``, the cost crop (UNKNOWN_COST beyond the map), the points that replace
     the cells they explain (``start``/``uv``, see ``around``: per cell, the newest revolution's points and every
     point that is its position's last look, ``hlast``; with ``support_points`` > 0 only the points ``_supported``
     keeps, in the cells where it keeps any), the next-occupied-column table and the distance transform in metres
-    (FAR_M everywhere when nothing is occupied)."""
+    (FAR_M everywhere when nothing is occupied). ``ring`` (R, 2): points that are obstacles but explain nothing
+    (the stale points' margins, footprint.py ``_stale_rings``), added to every cell that is not a square (a
+    square already covers them); ``uv`` has room for them after the returns."""
     h, w = occ.shape
     gh, gw = tri.shape
     outside = 1 if unknown_is_obstacle else 0
@@ -75,6 +78,10 @@ def _build_window(tri, cost_src, y0, x0, unknown_is_obstacle, res32, occ, cost, 
             c = cell[k]
             if c >= 0 and (hrev[k] == newest[c] or hlast[k]):
                 start[c + 1] += 1
+        ring_cell = _ring_cells(ring, occ, explained, start, ox, oy, res)
+        for j in range(ring_cell.shape[0]):
+            if ring_cell[j] >= 0:
+                start[ring_cell[j] + 1] += 1
         for c in range(h * w):
             start[c + 1] += start[c]
         fill = start[:h * w].copy()
@@ -83,6 +90,12 @@ def _build_window(tri, cost_src, y0, x0, unknown_is_obstacle, res32, occ, cost, 
             if c >= 0 and (hrev[k] == newest[c] or hlast[k]):
                 uv[fill[c], 0] = (hxy[k, 0] - ox) / res
                 uv[fill[c], 1] = (hxy[k, 1] - oy) / res
+                fill[c] += 1
+        for j in range(ring_cell.shape[0]):
+            c = ring_cell[j]
+            if c >= 0:
+                uv[fill[c], 0] = (ring[j, 0] - ox) / res
+                uv[fill[c], 1] = (ring[j, 1] - oy) / res
                 fill[c] += 1
         for c in range(h * w):
             if start[c + 1] > start[c]:
@@ -99,6 +112,24 @@ def _build_window(tri, cost_src, y0, x0, unknown_is_obstacle, res32, occ, cost, 
         _distance_transform(occ, res32, dist)
     else:
         dist[:, :] = np.float32(FAR_M)
+
+
+@numba.njit(cache=True, nogil=True)
+def _ring_cells(ring, occ, explained, count, ox, oy, res):  # pragma: no cover - compiled
+    """Per ring point: its window cell, or -1 beyond the window or in a square (an occupied cell no return
+    explains and none lies in: ``count[c + 1]`` holds the cell's returns so far)."""
+    if ring is None:
+        return np.full(0, -1, np.int64)
+    h, w = occ.shape
+    out = np.full(ring.shape[0], -1, np.int64)
+    for j in range(ring.shape[0]):
+        ix = int(math.floor((ring[j, 0] - ox) / res))
+        iy = int(math.floor((ring[j, 1] - oy) / res))
+        if 0 <= ix < w and 0 <= iy < h:
+            c = iy * w + ix
+            if not (occ[iy, ix] and not explained[c] and count[c + 1] == 0):
+                out[j] = c
+    return out
 
 
 @numba.njit(cache=True, nogil=True)

@@ -31,6 +31,13 @@ support a point 3 cm short where revolutions crowd, at a jamb seen for 2 s from 
 0.59 m.) Where no point of a cell passes, the cell keeps its newest revolution's points as before (an obstacle seen
 for the first time is not dropped), and a point held because its position went blind always counts.
 
+Stale points: a point held as its position's last look for ``stale_revolutions`` scans was seen once, long ago,
+from wherever the robot was then, and nothing since has shown what lies beyond it. A convex wall tip seen from one
+revolution ended 3 cm short of the truth on one face and 6 cm on the other; 37 s later the robot, backing along it
+inside the self box, turned its rear corner onto the unseen 3 cm (dm_train_img_37_s140, ``rrt``, ``packets``). So
+the window counts a stale point ``stale_margin_m`` bigger: it rings it with 8 points at that radius
+(control/footprint.py, ``ObstacleWindow.around``). A point held only for a door's passage (seconds) is not stale.
+
 Noise: with ``median_beams`` = 3 a hit's range is the median of its own and its two azimuth neighbours' when all
 three are hits within ``median_window_m`` of each other (one surface): exact on a straight wall, about two thirds
 of the per-beam noise, and a convex corner's tip moves back by at most one bin's worth of range.
@@ -54,6 +61,8 @@ class HitMemoryConfig:
     median_window_m: float = 0.05       # ... only when the three ranges lie within this of each other
     support_m: float = 0.015            # a point counts where ``support_points`` points of other revolutions lie
     support_points: int = 5             # in front of it along its beam, this near its line; 0 = every point counts
+    stale_revolutions: int = 100        # a held point no revolution has seen for this many scans (10 s) ...
+    stale_margin_m: float = 0.03        # ... counts this much bigger (see "Stale points"); 0 = never
 
     def __post_init__(self) -> None:
         if self.memory_revolutions < 0:
@@ -63,6 +72,8 @@ class HitMemoryConfig:
             raise ValueError("median_beams must be 1 or 3")
         if self.median_window_m < 0 or not 0 <= self.support_m <= 0.05 or self.support_points < 0:
             raise ValueError("median_window_m must be >= 0, support_m in [0, 0.05] (a cell), support_points >= 0")
+        if self.stale_revolutions < 1 or not 0 <= self.stale_margin_m <= 0.05:
+            raise ValueError("stale_revolutions must be >= 1 and stale_margin_m in [0, 0.05] (a cell)")
 
 
 @dataclass(frozen=True)
@@ -125,6 +136,8 @@ class HitPoints:
     last_look: np.ndarray | None = None      # None: as the newest revolution only (every rev's newest is)
     support_m: float = 0.0                   # HitMemoryConfig.support_m / support_points (the window's outlier test)
     support_points: int = 0
+    stale_before_rev: int = -1               # last looks of revolutions older than this are stale ...
+    stale_margin_m: float = 0.0              # ... and count this much bigger (HitMemoryConfig.stale_*)
 
     def __post_init__(self) -> None:
         if self.last_look is None:
@@ -137,6 +150,11 @@ class HitPoints:
 
     def __len__(self) -> int:
         return int(self.rev.shape[0])
+
+    @property
+    def stale(self) -> np.ndarray:
+        """(N,) bool: the last looks older than ``stale_before_rev`` (see "Stale points")."""
+        return self.last_look & (self.rev < self.stale_before_rev)
 
 
 def median_ranges(ranges_m: np.ndarray, hit: np.ndarray, window_m: float) -> np.ndarray:
@@ -227,4 +245,5 @@ class HitMemory:
         if self._seq == 0:
             return HitPoints.empty()
         return HitPoints(self._xy, self._mark, self._rev, self._last, self.config.support_m,
-                         self.config.support_points)
+                         self.config.support_points, self._seq - 1 - self.config.stale_revolutions,
+                         self.config.stale_margin_m)
