@@ -122,6 +122,7 @@ class Autonomy:
         self._passage_radius_m = disc_radius_m(controller.robot, config.passage)
         self.entry = DoorEntry(config.entry)     # stop and turn onto a tight opening's axis (control/entry.py)
         self._entry_phase = ""
+        self._turns: tuple = ()                  # the last path's turn leads, preferred by the next plan
         self._dense: tuple[Path, np.ndarray] | None = None   # (path, that path resampled) for _path_heading
 
     # ------------------------------------------------------------------ inputs
@@ -319,7 +320,9 @@ class Autonomy:
             return False
         self._last_plan_s = now
         try:
-            self.path = self.planner.plan(self.snapshot, (pose.x_m, pose.y_m), (self.goal.x_m, self.goal.y_m))
+            self.path = self.planner.plan(self.snapshot, (pose.x_m, pose.y_m), (self.goal.x_m, self.goal.y_m),
+                                          prefer_turns=self._turns)
+            self._turns = self.path.extra.get("turns", ())     # kept while a path uses them (planning/lead_in.py)
             self._goal_planned = True
             return not self._gap_refused(now, pose)
         except StartOccupied as exc:         # where the robot stands, not where it goes: recover, keep the goal
@@ -348,8 +351,9 @@ class Autonomy:
         cfg = self.config.passage
         if not cfg.enabled or self.path is None:
             return False
+        turns = tuple((t[0], t[1]) for t in (self.path.extra or {}).get("turns", ()))    # planning/lead_in.py
         barrier = check_path(self.snapshot, self.path.xy_m, pose.x_m, pose.y_m, self._passage_radius_m, cfg,
-                             self.controller.config.unknown_is_obstacle, self.config.goal_tolerance_m)
+                             self.controller.config.unknown_is_obstacle, self.config.goal_tolerance_m, turns)
         if barrier is None:
             self._barrier_seen = 0
             return False

@@ -87,6 +87,18 @@ def test_an_entry_behind_the_robot_or_off_its_path_or_too_far_is_ignored():
     assert DoorEntry(EntryConfig(enabled=False)).step(side_door_path(), Pose2D(0.0, 2.0, 0.0, 0.0), 0.0).phase == ""
 
 
+def test_a_point_the_path_backs_off_to_is_approached_though_the_robot_is_past_it_along_the_axis():
+    """A turn lead (planning/lead_in.py): the robot near a corner door, beyond the entry point along its axis and in
+    its lane, and the path runs back to the point first, then on to the door: not passed."""
+    entry_point = (2.7, 0.6, math.radians(-10.0))
+    xy = np.array([[3.7, 0.65], [2.7, 0.6], [3.5, 0.46], [4.5, 0.46]])
+    path = Path(stamp_s=0.0, xy_m=xy, extra={"entries": (entry_point,)})
+    robot = Pose2D(0.0, 3.7, 0.65, math.radians(-60.0))
+    assert DoorEntry()._passed(entry_point, robot, Path(stamp_s=0.0, xy_m=xy[[0, 2, 3]]))   # the lane test alone
+    step = DoorEntry().step(path, robot, now=0.0)
+    assert step.phase == APPROACH and np.allclose(step.path.xy_m[-1], entry_point[:2])
+
+
 def test_an_entry_that_takes_too_long_is_given_up():
     entry = DoorEntry(EntryConfig(max_s=5.0))
     assert entry.step(side_door_path(), Pose2D(0.0, 2.0, 0.0, 0.0), now=0.0).phase == APPROACH

@@ -44,6 +44,23 @@ def test_a_door_narrower_than_the_disc_is_a_barrier_at_the_door_and_a_wider_one_
     assert find_barrier(wall_with_door(14), straight, 1.5, 2.5, RADIUS_M) is None  # 0.70 m
 
 
+def test_a_path_that_backs_off_to_a_turn_point_is_checked_from_there_too():
+    """A turn lead (planning/lead_in.py): the robot 0.5 m before a 0.50 m door, its path 0.7 m back to the turn
+    point first: the door lies beyond ``ahead_m`` (1.5 m) along the path from the robot (1.9 m), not from the turn
+    point (1.2 m)."""
+    from runtime.control.passage import check_path
+    tri = np.full((100, 100), FREE, np.uint8)
+    tri[:, 50:53] = OCCUPIED
+    tri[45:55, 50:53] = FREE                                  # 0.50 m of squares (0.55 m as centres), y = 2.5
+    robot = (2.0, 2.7)
+    snap = snapshot_from_tri(tri, GridGeometry(0.05, 0.0, 0.0, 100, 100), robot, 0.0)
+    turn = (1.3, 2.6)
+    path = np.array([robot, turn, [1.6, 2.5], [4.0, 2.5]])
+    assert check_path(snap, path, *robot, RADIUS_M) is None
+    barrier = check_path(snap, path, *robot, RADIUS_M, also_from=(turn,))
+    assert barrier is not None and 2.3 < barrier.x_m < 2.7
+
+
 def test_a_square_no_return_explains_counts_as_its_centre_so_a_doubt_of_half_a_cell_refuses_nothing():
     """check_path's window: a jamb cell seen from behind is a square up to half a cell into the door; a door
     refused on it stays refused for the run. As centre points, the 0.60 m door of squares measures 0.65 m (one

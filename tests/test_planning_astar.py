@@ -416,25 +416,12 @@ def _corner_door_scene() -> MapSnapshot:
     return make_snapshot(tri)
 
 
-def test_a_corner_door_gets_a_long_straight_lead_in_and_no_stop_where_the_robot_cannot_turn():
-    """Beside the wall that runs on along a corner door's axis (0.35 m from it) the robot can turn in place
-    nowhere on the axis: the lead-in is the longest straight run up to ``LONG_LEAD`` lead lengths, for DWA to
-    line up on, and the door entry gets no point to stop and turn at (it stalled there, the turn blocked)."""
-    snap = _corner_door_scene()
-    path = plan(snap, (1.0, 3.0), (3.2, 0.85))
-    assert _straight_before(path.xy_m, 2.0, 0.85, tol=0.03) >= 0.95
-    assert path.extra["entries"] == ()
-    square = plan(_door_scene(), (1.2, 3.2), (3.2, 2.025))       # a door mid-wall: the usual half metre
-    assert len(square.extra["entries"]) == 1
-    assert _straight_before(square.xy_m, 2.0, 2.025) < 0.8
-
-
 @pytest.mark.parametrize("angle_deg", [0.0, 10.0, 27.0, 45.0, 63.0, 80.0])
 def test_the_axis_of_a_door_in_a_corner_comes_from_both_walls_at_any_angle(angle_deg):
     """An L of walls (a door's wall and the side wall its jamb is flush with) is no single line, so the line fit
     reads it as clutter; ``opening_axis`` then takes the walls' common square orientation, not the search's
     staircase (18 degrees off on a corner door at 10 degrees)."""
-    from runtime.planning.lead_in import opening_axis
+    from runtime.planning.opening_axis import opening_axis
     a = math.radians(angle_deg)
     yy, xx = np.mgrid[0:60, 0:60].astype(np.float64)
     along = (xx - 30) * math.cos(a) + (yy - 30) * math.sin(a)

@@ -58,6 +58,9 @@ class EntryConfig:
     pass_rad: float = 0.15         # ... when facing along the axis this closely ...
     past_m: float = 0.30           # ... or when this far beyond, at any heading
     max_s: float = 12.0            # an entry not finished in this long is given up (the usual path follows)
+    turn_reach_m: float = 0.10     # a turn lead's point (beside the axis, planning/lead_in.py) counts as reached
+                                   # this close, and is not centred: the robot turns anywhere near it, and at 2.5 cm
+                                   # it circled the point for 10 s
     memory_s: float = 60.0         # a finished entry is not stopped at again for this long
     near_m: float = 0.2            # the opening's sides: the obstacles this far beyond the point along the axis ...
     far_m: float = 1.0             # ... up to this far ...
@@ -65,7 +68,7 @@ class EntryConfig:
     side_points: int = 3           # the k-th nearest on each side is its face
 
     def __post_init__(self) -> None:
-        for name in ("reach_m", "align_rad", "settle_m", "settle_move_m", "settle_turn_rad", "settle_s", "on_path_m",
+        for name in ("reach_m", "turn_reach_m", "align_rad", "settle_m", "settle_move_m", "settle_turn_rad", "settle_s", "on_path_m",
                      "ahead_m", "same_m", "leave_m", "lane_m", "pass_rad", "past_m", "max_s", "memory_s", "near_m",
                      "far_m", "half_width_m"):
             positive(name, getattr(self, name))
@@ -108,13 +111,15 @@ class DoorEntry:
         self._finished = [f for f in self._finished if now - f[3] <= self.config.memory_s]
         before = self._active
         entry = self._current(path, pose, now)
-        if entry is not None and entry is not before and snapshot is not None:
+        turn = entry is not None and _is_turn_point(path, entry)
+        if entry is not None and entry is not before and snapshot is not None and not turn:
             entry = self._active = centre_on_opening(snapshot, entry, self.config)
         if entry is None:
             return EntryStep(path)
         x, y, yaw = entry
         c = self.config
-        if self._phase == APPROACH and self._arrived(pose, math.hypot(pose.x_m - x, pose.y_m - y), now):
+        reach = c.turn_reach_m if turn else c.reach_m
+        if self._phase == APPROACH and self._arrived(pose, math.hypot(pose.x_m - x, pose.y_m - y), now, reach):
             self._phase = ALIGN
         if self._phase == ALIGN:
             if abs(wrap_angle(pose.yaw_rad - yaw)) <= c.align_rad or \
@@ -122,12 +127,12 @@ class DoorEntry:
                 self._finish()
                 return EntryStep(path)
             return EntryStep(path, turn_to_yaw_rad=yaw, phase=ALIGN)
-        return EntryStep(self._cut(path, APPROACH), tolerance_m=c.reach_m, phase=APPROACH)
+        return EntryStep(self._cut(path, APPROACH), tolerance_m=reach, phase=APPROACH)
 
-    def _arrived(self, pose: Pose2D, distance_m: float, now: float) -> bool:
+    def _arrived(self, pose: Pose2D, distance_m: float, now: float, reach_m: float) -> bool:
         """Within ``reach_m`` of the point, or within ``settle_m`` of it and stuck for ``settle_s``."""
         c, ref = self.config, self._settle
-        if distance_m <= c.reach_m:
+        if distance_m <= reach_m:
             return True
         if distance_m > c.settle_m:
             self._settle = None
@@ -173,13 +178,13 @@ class DoorEntry:
                 same = [self._active]           # the new path runs through it still, though it names another
             if not same:
                 self._active, self._phase = None, APPROACH     # the path goes elsewhere now: not done, forgotten
-            elif now - self._since <= c.max_s and not self._passed(self._active, pose):
+            elif now - self._since <= c.max_s and not self._passed(self._active, pose, path):
                 return self._active             # where it was first named: a replan's moves a cell or two
                                                 # (the lead length ties), and a moving target is never reached
             else:
                 self._finish()
         for e in entries:
-            if self._is_finished(e) or self._passed(e, pose):
+            if self._is_finished(e) or self._passed(e, pose, path):
                 continue
             if math.hypot(e[0] - pose.x_m, e[1] - pose.y_m) > c.ahead_m or _distance_to(path, e) > c.on_path_m:
                 continue
@@ -194,14 +199,19 @@ class DoorEntry:
         return any(math.hypot(e[0] - x, e[1] - y) < c.same_m and abs(wrap_angle(e[2] - yaw)) < 0.5
                    for x, y, yaw, _ in self._finished)
 
-    def _passed(self, e, pose: Pose2D) -> bool:
+    def _passed(self, e, pose: Pose2D, path: Path) -> bool:
         """The robot is in the door's lane (within ``lane_m`` of the axis line) beyond the entry point along the
         axis: by more than ``reach_m`` facing along it (within ``pass_rad``), or by more than ``past_m`` at any
         heading. Not a robot beside the door in the corridor (a door a few degrees off the corridor's normal put
         such a robot 5 cm "beyond" along its axis), nor one a few centimetres past the point facing askew (the
-        point moves a cell or two as the map fills in): that one backs onto the point and turns there."""
+        point moves a cell or two as the map fills in): that one backs onto the point and turns there. Nor one
+        whose path runs back to the point first (more than ``past_m`` of it before the point): a turn lead's point
+        beside the axis of a door along a wall (planning/lead_in.py), which the robot, already near the door,
+        backs off to."""
         x, y, yaw = e
         c = self.config
+        if _ahead_on_path(path, e, pose) > c.past_m:
+            return False
         dx, dy = pose.x_m - x, pose.y_m - y
         along = dx * math.cos(yaw) + dy * math.sin(yaw)
         across = -dx * math.sin(yaw) + dy * math.cos(yaw)
@@ -256,6 +266,24 @@ def _distance_to(path: Path, e) -> float:
         return math.inf
     _, d, _ = nearest_on_polyline(xy, e[0], e[1])
     return d
+
+
+def _is_turn_point(path: Path, e) -> bool:
+    """Whether the entry is one of the path's turn leads' points (``Path.extra["turns"]``)."""
+    return any(math.hypot(t[0] - e[0], t[1] - e[1]) < 0.02 for t in (path.extra or {}).get("turns", ()))
+
+
+def _ahead_on_path(path: Path, e, pose: Pose2D) -> float:
+    """How far along the path the point nearest ``e`` lies beyond the point nearest the robot (metres)."""
+    xy = np.asarray(path.xy_m, dtype=np.float64)
+    if len(xy) < 2:
+        return 0.0
+    cum = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))))
+
+    def at(x: float, y: float) -> float:
+        k, _, t = nearest_on_polyline(xy, x, y)
+        return float(cum[k] + t * (cum[k + 1] - cum[k]))
+    return at(e[0], e[1]) - at(pose.x_m, pose.y_m)
 
 
 def _until(path: Path, x: float, y: float) -> Path:

@@ -139,18 +139,22 @@ def find_barrier(window: ObstacleWindow, path_xy_m: np.ndarray, x_m: float, y_m:
 
 def check_path(snapshot: MapSnapshot, path_xy_m: np.ndarray, x_m: float, y_m: float, radius_m: float,
                config: PassageConfig = PassageConfig(), unknown_is_obstacle: bool = False,
-               stop_short_m: float = 0.0) -> Barrier | None:
+               stop_short_m: float = 0.0, also_from: tuple[tuple[float, float], ...] = ()) -> Barrier | None:
     """``find_barrier`` on the controller's obstacle model around the robot, counting only barriers within
     ``near_m`` of it. Cells no return explains count as their centre point, not their square: a jamb seen from
     behind (its face hidden) is a square up to half a cell into the door, and a door refused on that doubt stays
     refused for the run (side door 0.66 m at 10 deg: the right jamb's square cut the band three replans in a
-    row while the robot turned below the door)."""
+    row while the robot turned below the door). ``also_from``: points of the path the band also starts from
+    (turn leads' turn points, ``Path.extra["turns"]``): such a path backs off from near the door to its turn
+    point first (planning/lead_in.py), so the door lay beyond ``ahead_m`` of the robot along it, and a 0.60 m
+    corner door, seen from 0.3 m, was tried through 6 recoveries and 82 s instead of refused in 6."""
     reach = config.ahead_m + radius_m + config.slack_m + 2 * snapshot.geometry.resolution_m
-    window = ObstacleWindow.around(snapshot, x_m, y_m, reach, unknown_is_obstacle).unexplained_as_centres()
-    barrier = find_barrier(window, path_xy_m, x_m, y_m, radius_m, config, stop_short_m)
-    if barrier is None or math.hypot(barrier.x_m - x_m, barrier.y_m - y_m) > config.near_m:
-        return None
-    return barrier
+    for sx, sy in ((x_m, y_m), *also_from):
+        window = ObstacleWindow.around(snapshot, sx, sy, reach, unknown_is_obstacle).unexplained_as_centres()
+        barrier = find_barrier(window, path_xy_m, sx, sy, radius_m, config, stop_short_m)
+        if barrier is not None and math.hypot(barrier.x_m - x_m, barrier.y_m - y_m) <= config.near_m:
+            return barrier
+    return None
 
 
 def passes_near(path_xy_m: np.ndarray, points: list[Barrier], within_m: float) -> Barrier | None:

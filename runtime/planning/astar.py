@@ -146,8 +146,10 @@ class AStarPlanner:
         return self._ws
 
     def plan(self, snapshot: MapSnapshot, start_xy: tuple[float, float], goal_xy: tuple[float, float], *,
-             expired: Callable[[], bool] | None = None) -> Path:
-        """Shortest cost-weighted path from ``start_xy`` to ``goal_xy`` (odom metres) on ``snapshot``."""
+             expired: Callable[[], bool] | None = None, prefer_turns: tuple = ()) -> Path:
+        """Shortest cost-weighted path from ``start_xy`` to ``goal_xy`` (odom metres) on ``snapshot``.
+        ``prefer_turns``: a previous path's ``extra["turns"]`` (lead_in.py's turn leads, kept where they still
+        serve); the path's own are in its ``extra["turns"]`` ((turn x, y, merge x, y), metres)."""
         config, lut, geo = self.config, self._lut, snapshot.geometry
         lethal, cost = _arrays(snapshot)
         start_xy = (float(start_xy[0]), float(start_xy[1]))
@@ -173,16 +175,20 @@ class AStarPlanner:
                          config.heuristic_weight * (1.0 + TIE_BREAK))
         self._run_bounded(search, expired, cells)
         path_cells = search.cells()
-        vertices, entries = path_cells, []
+        vertices, entries, turns = path_cells, [], []
         if config.prune:
             tight = door_cells(path_cells, lethal, cost, config.prune_keep_cost, config.door_keep_cost)
             kept = kernels.prune_kept(path_cells, lethal, cost, lut, tight)
+            cells_of = [(_to_cell_xy(geo, t[0], t[1]), _to_cell_xy(geo, t[2], t[3])) for t in prefer_turns]
             vertices, entries = lead_ins_and_entries(path_cells[kept], tight[kept], lethal, cost, lut,
-                                                     config.lead_in_m, geo.resolution_m)
+                                                     config.lead_in_m, geo.resolution_m,
+                                                     prefer_turns=tuple(cells_of) if config.turn_leads else None,
+                                                     turns_out=turns, centre=config.centre_runs)
         path = _to_path(snapshot, vertices, len(path_cells), start_xy, goal_xy, search, s_cell != search_start)
         path.extra["entries"] = tuple(
             (geo.origin_x_m + (p[1] + 0.5) * geo.resolution_m, geo.origin_y_m + (p[0] + 0.5) * geo.resolution_m,
              math.atan2(a[0], a[1])) for p, a in entries)
+        path.extra["turns"] = tuple((*_to_xy(geo, t), *_to_xy(geo, m)) for t, m in turns)
         return path
 
     def _run_bounded(self, search: _Search, expired: Callable[[], bool] | None, cells: dict) -> None:
@@ -200,6 +206,17 @@ class AStarPlanner:
         if outcome == kernels.EXHAUSTED:
             raise NoPathFound(f"no path from {cells['start_cell']} to {cells['goal_cell']} "
                               f"({search.expansions} cells searched)", expansions=search.expansions, **cells)
+
+
+def _to_cell_xy(geo, x_m: float, y_m: float) -> np.ndarray:
+    """Odom metres to float cell coordinates (iy, ix) of the cell-centre lattice (lead_in.py's)."""
+    return np.array([(y_m - geo.origin_y_m) / geo.resolution_m - 0.5, (x_m - geo.origin_x_m) / geo.resolution_m - 0.5])
+
+
+def _to_xy(geo, p: np.ndarray) -> tuple[float, float]:
+    """Float cell coordinates (iy, ix) to odom metres."""
+    return (float(geo.origin_x_m + (p[1] + 0.5) * geo.resolution_m),
+            float(geo.origin_y_m + (p[0] + 0.5) * geo.resolution_m))
 
 
 def plan(snapshot: MapSnapshot, start_xy: tuple[float, float], goal_xy: tuple[float, float],

@@ -20,29 +20,48 @@ then the largest clearance from lethal cells up to ``CLEARANCE_CAP_CELLS`` (wher
 is taken, the nearest ``lead_m`` among equals: a side door off a 1.0 m corridor gets its lead point within a cell
 or two of the corridor's centre line, where the robot can turn the 90 degrees in place, not 12 cm past it, where
 it cannot (nor, from one replan to the next, on either side of it as the tight run's first cell moves). With no
-clear length the path is left as it was. Where no length in that range has cost 0 (a door beside a wall that runs
-on along its axis, as a jamb flush with a room's side wall: 0.35 m from it on a 0.70 m door's axis the robot can
-turn in place nowhere), the lead is the longest clear one up to ``LONG_LEAD`` times ``lead_m``, no costlier: a
-straight run for DWA to line up on. Each tight run's entry (``lead_ins_and_entries``: that point, or the point
-``lead_m`` out on the axis where the path is on it already, and the axis) is where the controller stops and turns
-before it drives in (control/entry.py) -- only where that point has cost 0: elsewhere the turn is blocked and the
-stop was a stall.
+clear length the path is left as it was. Where no point of the axis in that range has cost 0 (a door beside a
+wall that runs on along its axis, as a jamb flush with a room's side wall: 0.35 m from it on a 0.70 m door's axis
+the robot can turn in place nowhere), the lead is the longest clear one up to ``LONG_LEAD`` times ``lead_m``, no
+costlier: a straight run for DWA to line up on.
+
+Two experimental options, off by default (``PlannerConfig.turn_leads``, ``centre_runs``). With ``turn_leads`` the
+lead-in there is a turn instead: a point beside the axis where the robot can turn (cost 0, a cell beyond the
+first such), from which the path meets the axis at 10-20 degrees at least ``lead_m`` before the door
+(``_turn_lead``; the path backs off to it when the robot is nearer the door, and a later plan keeps it,
+``_kept_turn``). A robot that arrived square at the axis there had to turn nose to the wall, and one that DWA
+brought in diagonally could not straighten between the jambs. With ``centre_runs`` a straight tight run is moved
+onto the opening's centre line first (``_centre_run``: the middle between the lethal cells either side): the
+search's cells wander across a door's few free cells, 4.5 cm off a corner door's middle, and the leads placed from
+them inherit that. Both on, the scan2d door sweep (264 scenes, 2026-12-25) passed 185 of the 192 doors >= 0.66 m
+(180 off), with 82 recoveries (172 off), and the corner door at 0.66/0.66/0.68/0.66 m for 0/10/27/45 degrees
+(0.68/0.72/0.70/0.68 off); but the centre line made a two-rooms 0.66 m door at 27 degrees, open to the planner
+only by the timing of a map update (its pinch, see mapping/inflation.py), miss that timing, a 0.70 m corner door at
+27 degrees took 2 recoveries where it took none, and a 0.60 m corner door went unrefused for 120 s: they stay off
+until those are fixed. Each tight run's entry (``lead_ins_and_entries``: that point, or the point
+``lead_m`` out on the axis where the path is on it already, and the axis; a turn's point and its heading onto the
+axis) is where the controller stops and turns before it drives in (control/entry.py) -- only where that point has
+cost 0: elsewhere the turn is blocked and the stop was a stall.
 """
 from __future__ import annotations
 
 import math
 
-import cv2
 import numpy as np
 
 from . import kernels
+from .opening_axis import lethal_near, opening_axis
 
 WALL_RADIUS_M = 0.8         # the walls within this of an opening give its axis (``opening_axis``)
 LEAD_RANGE = (0.5, 1.5)     # lead lengths tried, times lead_m, a cell apart: the cheapest wins, then the one
                             # farthest from lethal cells, then the nearest lead_m
 LONG_LEAD = 3.0             # where no lead point in LEAD_RANGE has cost 0 (the robot cannot turn in place there),
                             # the longest clear lead up to this, times lead_m
-SQUARE_PEAK = 1.6           # walls that meet square: the best angle bunches their edges this much more than most
+TURN_RUN = 1.0              # a turn lead's straight run onto the opening: at least this, times lead_m ...
+TURN_ANGLES_DEG = (10.0, 15.0, 20.0)     # ... the angles at which it meets the axis, shallowest first ...
+TURN_MARGIN_CELLS = 1.0     # ... and its turn point this far beyond the first cell of cost 0 beside the axis
+KEEP_TURN_CELLS = 2.0       # a previous path's turn is kept while its merge point lies this near the axis
+TURN_LANE_CELLS = 2.0       # a path starting this near a turn's way onto the axis goes on to the merge point
 CLEARANCE_CAP_CELLS = 4.0   # ... farther than this (0.2 m at 5 cm: ~0.5 m from a wall, where the robot may
                             # turn in place) counts the same: a longer lead is a longer path
 
@@ -61,7 +80,7 @@ def door_cells(cells: np.ndarray, lethal: np.ndarray, cost: np.ndarray, keep_cos
     deep = c >= keep_cost
     door = deep.copy()
     for i in np.nonzero((c >= door_cost) & ~deep)[0]:
-        v = _lethal_near(lethal, cells[i], radius_cells) - cells[i]
+        v = lethal_near(lethal, cells[i], radius_cells) - cells[i]
         d = np.hypot(v[:, 0], v[:, 1])
         keep = (d > 0) & (d <= radius_cells)
         if keep.sum() < 2:
@@ -74,17 +93,6 @@ def door_cells(cells: np.ndarray, lethal: np.ndarray, cost: np.ndarray, keep_cos
         if not deep[first:last + 1].any():
             out[first:last + 1] = True
     return out
-
-
-def principal_direction(cells: np.ndarray) -> np.ndarray:
-    """Unit vector (dy, dx) of the cells' principal axis, oriented from the first cell towards the last."""
-    pts = cells.astype(np.float64)
-    centred = pts - pts.mean(axis=0)
-    _, _, vt = np.linalg.svd(centred, full_matrices=False)
-    d = vt[0]
-    if float(np.dot(pts[-1] - pts[0], d)) < 0:
-        d = -d
-    return d
 
 
 def _tight_runs(tight: np.ndarray) -> list[tuple[int, int]]:
@@ -100,79 +108,6 @@ def _tight_runs(tight: np.ndarray) -> list[tuple[int, int]]:
         else:
             i += 1
     return runs
-
-
-def opening_axis(lethal: np.ndarray, cells: np.ndarray, radius_cells: float) -> np.ndarray:
-    """The opening's axis at the path cells ``cells`` (a stretch of a tight run, first to last): the walls
-    around it, i.e. the lethal cells within ``radius_cells`` of the stretch's middle, lie along one line (a door's
-    wall) or along two parallel ones (a corridor); the axis is that line's direction or its normal, whichever lies
-    nearer the cells' own direction, which on a 5 cm grid is good to ~15 degrees only (a staircase) where the
-    walls' is good to a degree or two. The cells' own direction when the walls give no clear line."""
-    rough = principal_direction(cells)
-    centre = cells.mean(axis=0)
-    pts = _lethal_near(lethal, centre, radius_cells)
-    pts = pts[((pts - centre) ** 2).sum(axis=1) <= radius_cells ** 2]
-    if len(pts) < 8:
-        return rough
-    centred = pts - pts.mean(axis=0)
-    _, sv, vt = np.linalg.svd(centred, full_matrices=False)
-    if sv[0] < 1.5 * sv[1]:
-        along = _square_walls(lethal, centre, radius_cells)     # not one line: a corner's two walls?
-        if along is None:
-            return rough                                # clutter, not walls
-    else:
-        along = vt[0]
-    normal = np.array([-along[1], along[0]])
-    axis = along if abs(float(along @ rough)) >= abs(float(normal @ rough)) else normal
-    return axis if float(axis @ rough) >= 0 else -axis
-
-
-def _square_walls(lethal: np.ndarray, centre: np.ndarray, radius_cells: float) -> np.ndarray | None:
-    """The walls' direction (dy, dx), modulo 90 degrees, round ``centre``: where they meet square, as a door's
-    wall and the room's side wall that its jamb is flush with (an L the line fit reads as clutter, and the search's
-    staircase then gave an axis 18 degrees off). The angle at which the lethal cells' edge cells, projected on it
-    and on its normal, bunch most (the sum of squared counts per cell-wide bin), searched in 2 degree steps, then
-    a quarter degree (the middle of the best); None where the best angle bunches them less than ``SQUARE_PEAK``
-    times the median angle's (round clutter). On an L of walls at 0-88 degrees to the grid it is within 2
-    degrees."""
-    patch, y0, x0 = _lethal_window(lethal, centre, radius_cells)
-    inner = cv2.erode(patch.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE)
-    pts = np.argwhere(patch & ~inner.astype(bool)).astype(np.float64) + (y0, x0)
-    pts = pts[((pts - centre) ** 2).sum(axis=1) <= radius_cells ** 2]
-    if len(pts) < 8:
-        return None
-    coarse = np.radians(np.arange(0.0, 90.0, 2.0))
-    scores = np.array([_bunching(pts, phi) for phi in coarse])
-    if scores.max() < SQUARE_PEAK * float(np.median(scores)):
-        return None
-    fine = coarse[int(scores.argmax())] + np.radians(np.arange(-2.0, 2.01, 0.25))
-    fine_scores = np.array([_bunching(pts, f) for f in fine])
-    phi = float(fine[fine_scores >= fine_scores.max()].mean())    # the middle of a tie: bins are a cell wide
-    return np.array([math.sin(phi), math.cos(phi)])
-
-
-def _bunching(pts: np.ndarray, phi: float) -> float:
-    """Sum of squared counts of the points (iy, ix) in cell-wide bins along direction ``phi`` and its normal."""
-    c, s = math.cos(phi), math.sin(phi)
-    total = 0.0
-    for proj in (pts[:, 1] * c + pts[:, 0] * s, pts[:, 0] * c - pts[:, 1] * s):
-        counts = np.bincount(np.rint(proj - proj.min()).astype(np.int64))
-        total += float(counts @ counts)
-    return total
-
-
-def _lethal_near(lethal: np.ndarray, centre: np.ndarray, radius_cells: float) -> np.ndarray:
-    """(n, 2) float cell coordinates of the lethal cells within a square of ``radius_cells`` around ``centre``."""
-    patch, y0, x0 = _lethal_window(lethal, centre, radius_cells)
-    iy, ix = np.nonzero(patch)
-    return np.column_stack((iy + y0, ix + x0)).astype(np.float64)
-
-
-def _lethal_window(lethal: np.ndarray, centre: np.ndarray, radius_cells: float) -> tuple[np.ndarray, int, int]:
-    """The crop of ``lethal`` within a square of ``radius_cells`` around ``centre``, and its first row and column."""
-    r = int(math.ceil(radius_cells))
-    y0, x0 = max(int(centre[0]) - r, 0), max(int(centre[1]) - r, 0)
-    return lethal[y0:int(centre[0]) + r + 1, x0:int(centre[1]) + r + 1], y0, x0
 
 
 def _clearance(cells: np.ndarray, p: np.ndarray, cap_cells: float) -> float:
@@ -202,7 +137,7 @@ def _on_axis_until(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, 
 
 
 def _lead(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, lead_cells: float, lethal, cost, lut,
-          max_mult: float) -> tuple[int, int, np.ndarray] | None:
+          max_mult: float, prefer: tuple | None = ()) -> tuple[int, int, np.ndarray] | None:
     """A replacement (lo, hi, point): the vertices strictly between the opening's ``end`` and the first vertex at
     least the lead length out along the axis (``step`` gives the side) become the lead point, when the path's own
     stretch on the axis is shorter than the lead and both new segments are clear (which length: the docstring
@@ -214,7 +149,7 @@ def _lead(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, lead_cell
     if float(np.dot(vertices[k] - vertices[end], axis)) >= 0.9 * lead_cells:
         return None                                     # already straight for long enough
     e = vertices[end]
-    near_lethal = _lethal_near(lethal, e, LEAD_RANGE[1] * lead_cells + CLEARANCE_CAP_CELLS + 2)
+    near_lethal = lethal_near(lethal, e, LEAD_RANGE[1] * lead_cells + CLEARANCE_CAP_CELLS + 2)
     best = None                         # ((cost, -clearance, |length - lead|), lo, hi, p)
     for length in np.arange(LEAD_RANGE[0] * lead_cells, LEAD_RANGE[1] * lead_cells + 1e-9, 1.0):
         found = _lead_at(vertices, end, step, axis, length, lethal, cost, lut, max_mult)
@@ -223,15 +158,158 @@ def _lead(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, lead_cell
             rank = (p_cost, -_clearance(near_lethal, p, CLEARANCE_CAP_CELLS), abs(length - lead_cells))
             if best is None or rank < best[0]:
                 best = (rank, lo, hi, p)
+    if step < 0 and prefer is not None:          # None: no turn leads (PlannerConfig.turn_leads)
+        kept = _kept_turn(vertices, end, axis, lead_cells, lethal, cost, lut, max_mult, prefer)
+        if kept is not None:
+            return kept
+    lengths = np.arange(LEAD_RANGE[0] * lead_cells, LEAD_RANGE[1] * lead_cells + 1e-9, 1.0)
+    if step < 0 and prefer is not None and (best is None or best[0][0] > 0) and \
+            all(_cost_at(cost, vertices[end] + axis * length) > 0 for length in lengths):
+        # no point in the usual range where the robot may turn in place (whether or not the robot is nearer the
+        # door than that range): a door beside a wall that runs on along its axis (a jamb flush with a room's
+        # side wall). A turn point beside the axis, merging onto it at a shallow angle ...
+        turn = _turn_lead(vertices, end, axis, lead_cells, lethal, cost, lut, max_mult)
+        if turn is not None:
+            return turn
     if best is not None and best[0][0] > 0:
-        # no point in the usual range where the robot may turn in place: a door beside a wall that runs on along
-        # its axis (a jamb flush with a room's side wall): the longest straight run, no costlier, up to
-        # LONG_LEAD, for DWA to line up on before the door
+        # ... else the longest straight run, no costlier, up to LONG_LEAD, for DWA to line up on before the door
         for length in np.arange(LONG_LEAD * lead_cells, LEAD_RANGE[1] * lead_cells, -1.0):
             found = _lead_at(vertices, end, step, axis, length, lethal, cost, lut, max_mult)
             if found is not None and found[3] <= best[0][0]:
                 return found[:3]
     return None if best is None else best[1:]
+
+
+def _turn_lead(vertices: np.ndarray, end: int, axis: np.ndarray, lead_cells: float, lethal, cost, lut,
+               max_mult: float) -> tuple[int, int, np.ndarray] | None:
+    """A lead-in (lo, hi, [turn point, merge point]) for an opening whose axis has no point where the robot may
+    turn in place: the merge point E on the axis a straight run of ``TURN_RUN`` times ``lead_m`` or more before
+    the opening, and the turn point T beside the axis, where the cost is 0, from which the path meets the axis at
+    E at one of ``TURN_ANGLES_DEG`` (a corner door: the robot turns in place at T, then rounds the shallow bend
+    at E with the body clear of the wall it runs along; arriving square at E, it had to turn there, nose to the
+    wall, and stalled). The vertices between the opening and the first one farther out than T become [T, E];
+    where none is (the robot is nearer the door than T), T is reached from the path's start: the path backs off
+    to line up. The shallowest angle that has a clear T, and of those the shortest path; None where none has."""
+    e = vertices[end]
+    h, w = lethal.shape
+    along_of = (vertices - e) @ axis
+    best: dict[float, tuple] = {}                   # per angle: (length, lo, hi, points)
+    for run in np.arange(TURN_RUN * lead_cells, LONG_LEAD * lead_cells + 1e-9, 1.0):
+        merge = e + axis * run
+        if not (0 <= merge[0] <= h - 1 and 0 <= merge[1] <= w - 1 and _on_free_cells(lethal, e, merge)):
+            break                                   # a longer run holds this one
+        for side in (1.0, -1.0):
+            normal = side * np.array([-axis[1], axis[0]])
+            for angle in TURN_ANGLES_DEG:
+                back = 1.0 / math.tan(math.radians(angle))
+                for offset in np.arange(1.0, 2 * CLEARANCE_CAP_CELLS + 1e-9, 1.0):
+                    turn = merge + axis * (offset * back) + normal * offset
+                    if not (0 <= turn[0] <= h - 1 and 0 <= turn[1] <= w - 1) or _cost_at(cost, turn) != 0:
+                        continue
+                    offset += TURN_MARGIN_CELLS             # the first cost-0 cell is a turn with no room to spare
+                    turn = merge + axis * (offset * back) + normal * offset
+                    if not (0 <= turn[0] <= h - 1 and 0 <= turn[1] <= w - 1) or _cost_at(cost, turn) != 0:
+                        break
+                    if not _clear(lethal, cost, lut, merge, turn, max_mult):
+                        break                       # farther out along this line is behind the same block
+                    beyond = np.nonzero(along_of[:end] >= float((turn - e) @ axis))[0]
+                    anchor = int(beyond[-1]) if len(beyond) else 0
+                    if _clear(lethal, cost, lut, turn, vertices[anchor], max_mult):
+                        length = (float(np.hypot(*(vertices[anchor] - turn))) + float(np.hypot(*(turn - merge)))
+                                  + run)
+                        if angle not in best or length < best[angle][0] - 1e-9:
+                            best[angle] = (length, *_from_start(vertices, anchor, end, turn, merge))
+                    break                           # the nearest cost-0 point on this line is the one
+    for angle in TURN_ANGLES_DEG:
+        if angle in best:
+            return best[angle][1:]
+    return None
+
+
+def _from_start(vertices: np.ndarray, anchor: int, end: int, turn: np.ndarray, merge: np.ndarray
+                ) -> tuple[int, int, np.ndarray]:
+    """The edit for a turn lead: [turn point, merge point] after the anchor, or the merge point alone where the
+    path backs off to the turn point from its start while its start already lies on the way from the turn point
+    to the merge point (within ``TURN_LANE_CELLS`` of it): the robot, having turned there, drove back to it at
+    every replan and to and fro before the door."""
+    if anchor == 0:
+        d = merge - turn
+        t = float((vertices[0] - turn) @ d) / max(float(d @ d), 1e-12)
+        off = float(np.hypot(*(vertices[0] - (turn + min(max(t, 0.0), 1.0) * d))))
+        if t > 0.0 and off <= TURN_LANE_CELLS:
+            return 1, end, np.array([merge])
+    return anchor + 1, end, np.array([turn, merge])
+
+
+def _kept_turn(vertices: np.ndarray, end: int, axis: np.ndarray, lead_cells: float, lethal, cost, lut,
+               max_mult: float, prefer: tuple) -> tuple[int, int, np.ndarray] | None:
+    """The first of ``prefer`` (turn points and merge points of the previous path, cell coordinates) that still
+    serves this opening: its merge point on the axis (within ``KEEP_TURN_CELLS``) before the opening, at least
+    ``TURN_RUN`` lead lengths out, its turn point of cost 0, all three segments clear. Why: from one replan to the
+    next the opening's first cell and axis move a cell or a degree, the turn point moved 0.3-0.6 m or the turn lead
+    came and went, and the robot, approaching one turn point, turned for another (a 0.60 m corner door took 72 s
+    to refuse)."""
+    e = vertices[end]
+    along_of = (vertices - e) @ axis
+    normal = np.array([-axis[1], axis[0]])
+    for turn, merge in prefer:
+        turn, merge = np.asarray(turn, dtype=np.float64), np.asarray(merge, dtype=np.float64)
+        if abs(float((merge - e) @ normal)) > KEEP_TURN_CELLS or float((merge - e) @ axis) < TURN_RUN * lead_cells - 1:
+            continue
+        if _cost_at(cost, turn) != 0 or not (_on_free_cells(lethal, e, merge)
+                                             and _clear(lethal, cost, lut, merge, turn, max_mult)):
+            continue
+        beyond = np.nonzero(along_of[:end] >= float((turn - e) @ axis))[0]
+        anchor = int(beyond[-1]) if len(beyond) else 0
+        if _clear(lethal, cost, lut, turn, vertices[anchor], max_mult):
+            return _from_start(vertices, anchor, end, turn, merge)
+    return None
+
+
+def _centre_run(vertices: np.ndarray, first: int, last: int, axis: np.ndarray, lethal, cost, lut,
+                max_mult: float) -> None:
+    """Move a straight tight run's vertices (in place) onto the opening's centre line: the search's cells wander
+    from one side of a door's few free cells to the other (a corner door's path ran 4.5 cm off its middle, a
+    0.66 m door's whole margin, and DWA, tracking it, arrived nose-in beside a jamb), and the leads placed from
+    them inherit that. The centre line: per vertex, the middle between the nearest lethal cell on either side
+    across the axis (within half a cell along it), the median over the run; where a side has none within
+    ``2 * CLEARANCE_CAP_CELLS`` (an open side) the run is left as it is, and so it is where a moved vertex would
+    be lethal or a moved segment not clear."""
+    run = vertices[first:last + 1]
+    normal = np.array([-axis[1], axis[0]])
+    reach = 2 * CLEARANCE_CAP_CELLS
+    pts = lethal_near(lethal, run.mean(axis=0), reach + float(np.hypot(*(run[-1] - run[0]))) / 2 + 1)
+    if len(pts) == 0:
+        return
+    middles = []
+    for v in run:
+        rel = pts - v
+        across, along = rel @ normal, rel @ axis
+        near = np.abs(along) <= 0.5
+        left, right = across[near & (across > 0)], across[near & (across < 0)]
+        if not len(left) or not len(right) or left.min() > reach or -right.max() > reach:
+            return
+        middles.append(float((v - run[0]) @ normal) + 0.5 * (left.min() + right.max()))
+    line = run[0] + normal * float(np.median(middles))
+    moved = line + np.outer((run - line) @ axis, axis)
+    h, w = lethal.shape
+    cells = np.rint(moved).astype(np.int64)
+    if (cells < 0).any() or (cells[:, 0] >= h).any() or (cells[:, 1] >= w).any() or lethal[cells[:, 0], cells[:, 1]].any():
+        return
+    ends = [vertices[first - 1]] if first > 0 else []
+    ends_after = [vertices[last + 1]] if last + 1 < len(vertices) else []
+    chain = np.array(ends + list(moved) + ends_after)
+    if all(_clear(lethal, cost, lut, a, b, max_mult) for a, b in zip(chain[:-1], chain[1:])):
+        vertices[first:last + 1] = moved
+
+
+def _on_free_cells(lethal: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether the segment's points, a quarter cell apart, all lie in cells that are not lethal: the search's own
+    test, which squeezes diagonally between two lethal cells, as a door's axis at 45 degrees to the grid runs
+    (``kernels.segment_clear`` refuses every corner it passes there)."""
+    n = max(2, int(math.ceil(4.0 * float(np.hypot(*(b - a))))) + 1)
+    cells = np.rint(a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)).astype(np.int64)
+    return not bool(lethal[cells[:, 0], cells[:, 1]].any())
 
 
 def _cost_at(cost: np.ndarray, p: np.ndarray) -> int:
@@ -271,12 +349,16 @@ def add_lead_ins(vertices: np.ndarray, tight: np.ndarray, lethal: np.ndarray, co
 
 
 def lead_ins_and_entries(vertices: np.ndarray, tight: np.ndarray, lethal: np.ndarray, cost: np.ndarray,
-                         lut: np.ndarray, lead_m: float, resolution_m: float, axis_cells: int = 6
+                         lut: np.ndarray, lead_m: float, resolution_m: float, axis_cells: int = 6,
+                         prefer_turns: tuple | None = None, turns_out: list | None = None, centre: bool = False
                          ) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
     """``add_lead_ins``'s vertices, and the entries: per tight run, (point, axis) in cell coordinates, the point
     ``lead_m`` out before the opening on its axis (the lead-in point where one was added) and the axis pointing
     into the opening. The controller stops there and turns onto the axis before it drives in
-    (control/entry.py)."""
+    (control/entry.py). ``prefer_turns``: the previous path's turn leads, (turn point, merge point) in cell
+    coordinates, kept where they still serve (``_kept_turn``), None (the default) for no turn leads at all; the
+    turn leads used are appended to ``turns_out``. ``centre``: straight tight runs onto their centre lines first
+    (``_centre_run``)."""
     out = vertices.astype(np.float64)
     runs = [r for r in _tight_runs(tight) if r[1] - r[0] >= 2]
     if lead_m <= 0 or len(vertices) < 3 or not runs:
@@ -286,23 +368,34 @@ def lead_ins_and_entries(vertices: np.ndarray, tight: np.ndarray, lethal: np.nda
     lead_cells = lead_m / resolution_m
     edits: list[tuple[int, int, np.ndarray]] = []
     entries: list[tuple[np.ndarray, np.ndarray]] = []
-    for first, last in runs:
+    axes = []
+    for first, last in runs:                 # every run onto its centre line first: the leads join the moved runs
         run = out[first:last + 1]
         back = -opening_axis(lethal, run[:axis_cells], radius)
         on = opening_axis(lethal, run[-axis_cells:], radius)
-        lead_in = _lead(out, first, -1, back, lead_cells, lethal, cost, lut, max_mult)
-        point = lead_in[2] if lead_in is not None else out[first] + back * lead_cells
+        if centre and float(on @ -back) > math.cos(math.radians(10.0)):    # a straight opening: its centre line
+            _centre_run(out, first, last, on, lethal, cost, lut, max_mult)
+        axes.append((back, on))
+    for (first, last), (back, on) in zip(runs, axes):
+        lead_in = _lead(out, first, -1, back, lead_cells, lethal, cost, lut, max_mult, prefer_turns)
+        point, into = (lead_in[2] if lead_in is not None else out[first] + back * lead_cells), -back
+        if point.ndim == 2 and len(point) == 1:      # on the way from a turn point: the merge point, no entry
+            point = point[0]
+        elif point.ndim == 2:                # a turn lead: the entry is its turn point, towards the merge point
+            if turns_out is not None:
+                turns_out.append((point[0].copy(), point[1].copy()))
+            point, into = point[0], (point[1] - point[0]) / float(np.hypot(*(point[1] - point[0])))
         if _cost_at(cost, point) == 0:       # the robot may turn in place there (cost 0: beyond the circumscribed
-            entries.append((point, -back))  # radius); elsewhere a stop to turn is a stop to stall
+            entries.append((point, into))   # radius); elsewhere a stop to turn is a stop to stall
         for edit in (lead_in, _lead(out, last, +1, on, lead_cells, lethal, cost, lut, max_mult)):
-            if edit is not None and (not edits or edit[0] >= edits[-1][1]):
+            if edit is not None and (not edits or edit[0] > edits[-1][1]):    # keeps the last one's end vertex
                 edits.append(edit)
     if not edits:
         return out, entries
     parts, i = [], 0
     for lo, hi, p in edits:
         parts.extend(out[i:lo])
-        parts.append(p)
+        parts.extend(p if p.ndim == 2 else [p])
         i = hi
     parts.extend(out[i:])
     return np.asarray(parts, dtype=np.float64), entries
