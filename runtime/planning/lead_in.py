@@ -33,12 +33,15 @@ first such), from which the path meets the axis at 10-20 degrees at least ``lead
 brought in diagonally could not straighten between the jambs. With ``centre_runs`` a straight tight run is moved
 onto the opening's centre line first (``_centre_run``: the middle between the lethal cells either side): the
 search's cells wander across a door's few free cells, 4.5 cm off a corner door's middle, and the leads placed from
-them inherit that. Both on, the scan2d door sweep (264 scenes, 2026-12-25) passed 185 of the 192 doors >= 0.66 m
-(180 off), with 82 recoveries (172 off), and the corner door at 0.66/0.66/0.68/0.66 m for 0/10/27/45 degrees
-(0.68/0.72/0.70/0.68 off); but the centre line made a two-rooms 0.66 m door at 27 degrees, open to the planner
-only by the timing of a map update (its pinch, see mapping/inflation.py), miss that timing, a 0.70 m corner door at
-27 degrees took 2 recoveries where it took none, and a 0.60 m corner door went unrefused for 120 s: they stay off
-until those are fixed. Each tight run's entry (``lead_ins_and_entries``: that point, or the point
+them inherit that. Both on, in their first form (without ``_kept_turn``, ``_from_start``, the entry's
+``turn_reach_m`` and the passage check from the turn point), the scan2d door sweep (264 scenes, 2026-12-25)
+passed 185 of the 192 doors >= 0.66 m (180 off), with 82 recoveries (172 off), the corner door at
+0.66/0.66/0.68/0.66 m for 0/10/27/45 degrees (0.68/0.72/0.70/0.68 off); but the centre line made a two-rooms
+0.66 m door at 27 degrees, open to the planner only by the timing of a map update (its pinch, see
+mapping/inflation.py), miss that timing, a 0.70 m corner door at 27 degrees took 2 recoveries where it took none,
+and a 0.60 m corner door went unrefused for 120 s. The additions fixed that refusal (18 s) but, on the 43 corner
+scenes at 0 and 10 degrees, cost recoveries: 64 (first form 23, off 67) for 29 of 31 doors >= 0.66 m passed (30,
+27). They stay off until both are had at once. Each tight run's entry (``lead_ins_and_entries``: that point, or the point
 ``lead_m`` out on the axis where the path is on it already, and the axis; a turn's point and its heading onto the
 axis) is where the controller stops and turns before it drives in (control/entry.py) -- only where that point has
 cost 0: elsewhere the turn is blocked and the stop was a stall.
