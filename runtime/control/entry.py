@@ -68,9 +68,9 @@ class EntryConfig:
     side_points: int = 3           # the k-th nearest on each side is its face
 
     def __post_init__(self) -> None:
-        for name in ("reach_m", "turn_reach_m", "align_rad", "settle_m", "settle_move_m", "settle_turn_rad", "settle_s", "on_path_m",
-                     "ahead_m", "same_m", "leave_m", "lane_m", "pass_rad", "past_m", "max_s", "memory_s", "near_m",
-                     "far_m", "half_width_m"):
+        for name in ("reach_m", "turn_reach_m", "align_rad", "settle_m", "settle_move_m", "settle_turn_rad",
+                     "settle_s", "on_path_m", "ahead_m", "same_m", "leave_m", "lane_m", "pass_rad", "past_m",
+                     "max_s", "memory_s", "near_m", "far_m", "half_width_m"):
             positive(name, getattr(self, name))
         if self.side_points < 1 or self.far_m <= self.near_m:
             raise ValueError("side_points must be >= 1 and far_m > near_m")

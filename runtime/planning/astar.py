@@ -185,9 +185,7 @@ class AStarPlanner:
                                                      prefer_turns=tuple(cells_of) if config.turn_leads else None,
                                                      turns_out=turns, centre=config.centre_runs)
         path = _to_path(snapshot, vertices, len(path_cells), start_xy, goal_xy, search, s_cell != search_start)
-        path.extra["entries"] = tuple(
-            (geo.origin_x_m + (p[1] + 0.5) * geo.resolution_m, geo.origin_y_m + (p[0] + 0.5) * geo.resolution_m,
-             math.atan2(a[0], a[1])) for p, a in entries)
+        path.extra["entries"] = tuple((*_to_xy(geo, p), math.atan2(a[0], a[1])) for p, a in entries)
         path.extra["turns"] = tuple((*_to_xy(geo, t), *_to_xy(geo, m)) for t, m in turns)
         return path
 
@@ -210,7 +208,8 @@ class AStarPlanner:
 
 def _to_cell_xy(geo, x_m: float, y_m: float) -> np.ndarray:
     """Odom metres to float cell coordinates (iy, ix) of the cell-centre lattice (lead_in.py's)."""
-    return np.array([(y_m - geo.origin_y_m) / geo.resolution_m - 0.5, (x_m - geo.origin_x_m) / geo.resolution_m - 0.5])
+    return np.array([(y_m - geo.origin_y_m) / geo.resolution_m - 0.5,
+                     (x_m - geo.origin_x_m) / geo.resolution_m - 0.5])
 
 
 def _to_xy(geo, p: np.ndarray) -> tuple[float, float]:

@@ -41,10 +41,10 @@ passed 185 of the 192 doors >= 0.66 m (180 off), with 82 recoveries (172 off), t
 mapping/inflation.py), miss that timing, a 0.70 m corner door at 27 degrees took 2 recoveries where it took none,
 and a 0.60 m corner door went unrefused for 120 s. The additions fixed that refusal (18 s) but, on the 43 corner
 scenes at 0 and 10 degrees, cost recoveries: 64 (first form 23, off 67) for 29 of 31 doors >= 0.66 m passed (30,
-27). They stay off until both are had at once. Each tight run's entry (``lead_ins_and_entries``: that point, or the point
-``lead_m`` out on the axis where the path is on it already, and the axis; a turn's point and its heading onto the
-axis) is where the controller stops and turns before it drives in (control/entry.py) -- only where that point has
-cost 0: elsewhere the turn is blocked and the stop was a stall.
+27). They stay off until both are had at once. Each tight run's entry (``lead_ins_and_entries``: that point, or the
+point ``lead_m`` out on the axis where the path is on it already, and the axis; a turn's point and its heading onto
+the axis) is where the controller stops and turns before it drives in (control/entry.py) -- only where that point
+has cost 0: elsewhere the turn is blocked and the stop was a stall.
 """
 from __future__ import annotations
 
@@ -151,23 +151,23 @@ def _lead(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, lead_cell
         return None                                     # the path's end itself is on the axis
     if float(np.dot(vertices[k] - vertices[end], axis)) >= 0.9 * lead_cells:
         return None                                     # already straight for long enough
+    if step < 0 and prefer is not None:          # None: no turn leads (PlannerConfig.turn_leads)
+        kept = _kept_turn(vertices, end, axis, lead_cells, lethal, cost, lut, max_mult, prefer)
+        if kept is not None:
+            return kept
     e = vertices[end]
     near_lethal = lethal_near(lethal, e, LEAD_RANGE[1] * lead_cells + CLEARANCE_CAP_CELLS + 2)
     best = None                         # ((cost, -clearance, |length - lead|), lo, hi, p)
-    for length in np.arange(LEAD_RANGE[0] * lead_cells, LEAD_RANGE[1] * lead_cells + 1e-9, 1.0):
+    lengths = np.arange(LEAD_RANGE[0] * lead_cells, LEAD_RANGE[1] * lead_cells + 1e-9, 1.0)
+    for length in lengths:
         found = _lead_at(vertices, end, step, axis, length, lethal, cost, lut, max_mult)
         if found is not None:
             lo, hi, p, p_cost = found
             rank = (p_cost, -_clearance(near_lethal, p, CLEARANCE_CAP_CELLS), abs(length - lead_cells))
             if best is None or rank < best[0]:
                 best = (rank, lo, hi, p)
-    if step < 0 and prefer is not None:          # None: no turn leads (PlannerConfig.turn_leads)
-        kept = _kept_turn(vertices, end, axis, lead_cells, lethal, cost, lut, max_mult, prefer)
-        if kept is not None:
-            return kept
-    lengths = np.arange(LEAD_RANGE[0] * lead_cells, LEAD_RANGE[1] * lead_cells + 1e-9, 1.0)
     if step < 0 and prefer is not None and (best is None or best[0][0] > 0) and \
-            all(_cost_at(cost, vertices[end] + axis * length) > 0 for length in lengths):
+            all(_cost_at(cost, e + axis * length) > 0 for length in lengths):
         # no point in the usual range where the robot may turn in place (whether or not the robot is nearer the
         # door than that range): a door beside a wall that runs on along its axis (a jamb flush with a room's
         # side wall). A turn point beside the axis, merging onto it at a shallow angle ...
@@ -194,12 +194,11 @@ def _turn_lead(vertices: np.ndarray, end: int, axis: np.ndarray, lead_cells: flo
     where none is (the robot is nearer the door than T), T is reached from the path's start: the path backs off
     to line up. The shallowest angle that has a clear T, and of those the shortest path; None where none has."""
     e = vertices[end]
-    h, w = lethal.shape
     along_of = (vertices - e) @ axis
     best: dict[float, tuple] = {}                   # per angle: (length, lo, hi, points)
     for run in np.arange(TURN_RUN * lead_cells, LONG_LEAD * lead_cells + 1e-9, 1.0):
         merge = e + axis * run
-        if not (0 <= merge[0] <= h - 1 and 0 <= merge[1] <= w - 1 and _on_free_cells(lethal, e, merge)):
+        if not (_on_grid(merge, lethal.shape) and _on_free_cells(lethal, e, merge)):
             break                                   # a longer run holds this one
         for side in (1.0, -1.0):
             normal = side * np.array([-axis[1], axis[0]])
@@ -207,17 +206,17 @@ def _turn_lead(vertices: np.ndarray, end: int, axis: np.ndarray, lead_cells: flo
                 back = 1.0 / math.tan(math.radians(angle))
                 for offset in np.arange(1.0, 2 * CLEARANCE_CAP_CELLS + 1e-9, 1.0):
                     turn = merge + axis * (offset * back) + normal * offset
-                    if not (0 <= turn[0] <= h - 1 and 0 <= turn[1] <= w - 1) or _cost_at(cost, turn) != 0:
+                    if not _on_grid(turn, lethal.shape) or _cost_at(cost, turn) != 0:
                         continue
                     offset += TURN_MARGIN_CELLS             # the first cost-0 cell is a turn with no room to spare
                     turn = merge + axis * (offset * back) + normal * offset
-                    if not (0 <= turn[0] <= h - 1 and 0 <= turn[1] <= w - 1) or _cost_at(cost, turn) != 0:
+                    if not _on_grid(turn, lethal.shape) or _cost_at(cost, turn) != 0:
                         break
                     if not _clear(lethal, cost, lut, merge, turn, max_mult):
                         break                       # farther out along this line is behind the same block
-                    beyond = np.nonzero(along_of[:end] >= float((turn - e) @ axis))[0]
-                    anchor = int(beyond[-1]) if len(beyond) else 0
-                    if _clear(lethal, cost, lut, turn, vertices[anchor], max_mult):
+                    anchor = _turn_anchor(vertices, end, along_of, float((turn - e) @ axis), turn, lethal, cost,
+                                          lut, max_mult)
+                    if anchor is not None:
                         length = (float(np.hypot(*(vertices[anchor] - turn))) + float(np.hypot(*(turn - merge)))
                                   + run)
                         if angle not in best or length < best[angle][0] - 1e-9:
@@ -227,6 +226,16 @@ def _turn_lead(vertices: np.ndarray, end: int, axis: np.ndarray, lead_cells: flo
         if angle in best:
             return best[angle][1:]
     return None
+
+
+def _turn_anchor(vertices: np.ndarray, end: int, along_of: np.ndarray, turn_along: float, turn: np.ndarray, lethal,
+                 cost, lut, max_mult: float) -> int | None:
+    """The vertex a turn point is reached from: the last one before the opening at least as far out along the
+    axis (``along_of``, per vertex), else the path's start (it backs off); None where that segment is not
+    clear."""
+    beyond = np.nonzero(along_of[:end] >= turn_along)[0]
+    anchor = int(beyond[-1]) if len(beyond) else 0
+    return anchor if _clear(lethal, cost, lut, turn, vertices[anchor], max_mult) else None
 
 
 def _from_start(vertices: np.ndarray, anchor: int, end: int, turn: np.ndarray, merge: np.ndarray
@@ -257,14 +266,14 @@ def _kept_turn(vertices: np.ndarray, end: int, axis: np.ndarray, lead_cells: flo
     normal = np.array([-axis[1], axis[0]])
     for turn, merge in prefer:
         turn, merge = np.asarray(turn, dtype=np.float64), np.asarray(merge, dtype=np.float64)
-        if abs(float((merge - e) @ normal)) > KEEP_TURN_CELLS or float((merge - e) @ axis) < TURN_RUN * lead_cells - 1:
+        if abs(float((merge - e) @ normal)) > KEEP_TURN_CELLS or \
+                float((merge - e) @ axis) < TURN_RUN * lead_cells - 1:
             continue
         if _cost_at(cost, turn) != 0 or not (_on_free_cells(lethal, e, merge)
                                              and _clear(lethal, cost, lut, merge, turn, max_mult)):
             continue
-        beyond = np.nonzero(along_of[:end] >= float((turn - e) @ axis))[0]
-        anchor = int(beyond[-1]) if len(beyond) else 0
-        if _clear(lethal, cost, lut, turn, vertices[anchor], max_mult):
+        anchor = _turn_anchor(vertices, end, along_of, float((turn - e) @ axis), turn, lethal, cost, lut, max_mult)
+        if anchor is not None:
             return _from_start(vertices, anchor, end, turn, merge)
     return None
 
@@ -295,15 +304,21 @@ def _centre_run(vertices: np.ndarray, first: int, last: int, axis: np.ndarray, l
         middles.append(float((v - run[0]) @ normal) + 0.5 * (left.min() + right.max()))
     line = run[0] + normal * float(np.median(middles))
     moved = line + np.outer((run - line) @ axis, axis)
-    h, w = lethal.shape
+    if not all(_on_grid(m, lethal.shape) for m in moved):
+        return
     cells = np.rint(moved).astype(np.int64)
-    if (cells < 0).any() or (cells[:, 0] >= h).any() or (cells[:, 1] >= w).any() or lethal[cells[:, 0], cells[:, 1]].any():
+    if lethal[cells[:, 0], cells[:, 1]].any():
         return
     ends = [vertices[first - 1]] if first > 0 else []
     ends_after = [vertices[last + 1]] if last + 1 < len(vertices) else []
     chain = np.array(ends + list(moved) + ends_after)
     if all(_clear(lethal, cost, lut, a, b, max_mult) for a, b in zip(chain[:-1], chain[1:])):
         vertices[first:last + 1] = moved
+
+
+def _on_grid(p: np.ndarray, shape: tuple[int, int]) -> bool:
+    """Whether the cell coordinates ``p`` (iy, ix) lie on a grid of ``shape``."""
+    return 0 <= p[0] <= shape[0] - 1 and 0 <= p[1] <= shape[1] - 1
 
 
 def _on_free_cells(lethal: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
@@ -327,10 +342,9 @@ def _lead_at(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, length
              max_mult: float) -> tuple[int, int, np.ndarray, int] | None:
     """(lo, hi, point, the point's cost byte) for a lead of ``length`` cells, or None where it does not fit: off
     the grid, no vertex of the path out beyond it, or a new segment not clear."""
-    h, w = lethal.shape
     n, e = len(vertices), vertices[end]
     p = e + axis * length
-    if not (0 <= p[0] <= h - 1 and 0 <= p[1] <= w - 1):
+    if not _on_grid(p, lethal.shape):
         return None
     a = end + step                                  # the anchor: the first vertex out beyond the lead point
     while 0 <= a < n and float(np.dot(vertices[a] - e, axis)) < length:
