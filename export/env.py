@@ -50,7 +50,7 @@ from runtime.planning.astar import AStarPlanner
 from runtime.planning.failures import PlanningFailure
 from runtime.policy.actions import N_ACTIONS, action_table
 from runtime.policy.observation import ObservationBuilder, ObservationSpec
-from runtime.policy.validity import Validity, action_validity
+from runtime.policy.validity import Validity, action_validity, info_gain_on
 from runtime.robot import RobotGeometry
 
 from .env_config import EnvConfig, RewardConfig  # noqa: F401  (re-exported)
@@ -79,6 +79,7 @@ class _Episode:
     rescues: int = 0
     scrapes: int = 0                                # footprint corners on a wall while the body is clear
     turn_contacts: int = 0                          # spins in place the footprint could not make (see _follow)
+    dropped: int = 0                                # moves ended early: the goal became uninformative on the way
     coverage: float = 0.0
     dist_to_target_m: float | None = None
     done: bool = False
@@ -293,7 +294,7 @@ class ExploreEnv(gym.Env):
                 "rescue": bool(rescued), "rescues": ep.rescues, "collision": bool(collision),
                 "invalid": bool(invalid), "map": ep.truth.yaml_path.stem if ep.truth.yaml_path else "",
                 "dist_to_95": ep.dist_to_target_m, "steps": ep.steps, "turn_contacts": ep.turn_contacts,
-                "scrapes": ep.scrapes}
+                "scrapes": ep.scrapes, "dropped": ep.dropped}
 
     def _obs(self) -> dict:
         ep = self._ep
@@ -347,16 +348,34 @@ class ExploreEnv(gym.Env):
         finally:
             self.times.add("astar", time.perf_counter() - t0)
         t0 = time.perf_counter()
-        result = self._follow(path)
+        result = self._follow(path, self._keep_gain(goal_odom))
         self.times.add("follow (motion, footprint, sensing)", time.perf_counter() - t0)
         ep.path_m += result[0]
         self._refresh()
         return result
 
-    def _follow(self, path_odom: np.ndarray) -> tuple[float, float, float, bool]:
+    def _keep_gain(self, goal_odom) -> tuple[np.ndarray, float] | None:
+        """(goal, gain below which it is dropped) as the closed-loop hybrid keeps a goal: while its information
+        gain stays at least min(min_info_gain_m2, half its gain when chosen). None: goals are driven to the end."""
+        if not self.config.drop_explored_goals:
+            return None
+        goal = np.asarray(goal_odom, np.float64).reshape(1, 2)
+        gain = float(info_gain_on(self._ep.snapshot.tri, self._ep.snapshot.geometry, goal, self.policy)[0])
+        return goal, min(self.policy.min_info_gain_m2, 0.5 * gain)
+
+    def _explored(self, keep: tuple[np.ndarray, float] | None) -> bool:
+        """Whether the goal's information gain on the live grid has fallen below its keep level."""
+        if keep is None:
+            return False
+        grid = self._ep.stage.grid
+        return float(info_gain_on(grid.tri, grid.geometry, keep[0], self.policy)[0]) < keep[1]
+
+    def _follow(self, path_odom: np.ndarray, keep=None) -> tuple[float, float, float, bool]:
         """Drive the path: (path m, turning rad, entropy change bits, collided). After every scan the next
         ``lookahead_m`` of the path is checked against the updated inflation (as the runtime replans on each map
-        update): a wall just seen ends the move there, with a final scan, instead of driving into it."""
+        update): a wall just seen ends the move there, with a final scan, instead of driving into it. A goal that
+        a scan on the way leaves uninformative (``_keep_gain``) ends the move there too: the closed loop drops
+        such a goal at its next replan and decides afresh, so a step must not charge the rest of the path."""
         ep, cfg = self._ep, self.config
         dense = densify(np.asarray(path_odom, np.float64), cfg.collision_step_m)
         pts = ep.odom_of_map.inverse().apply(dense)
@@ -391,6 +410,9 @@ class ExploreEnv(gym.Env):
                 d_entropy += self._scan(final=False)
                 since_scan = 0.0
                 if self._blocked_ahead(dense[k + 1:k + 1 + int(cfg.lookahead_m / cfg.collision_step_m)]):
+                    break
+                if self._explored(keep):
+                    ep.dropped += 1
                     break
         ep.pose_map = (x, y, yaw)
         d_entropy += self._scan(final=True)

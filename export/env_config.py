@@ -26,6 +26,8 @@ class EnvConfig:
     scan_spacing_m: float = 0.4            # a scan every this much travel (and one at the goal)
     collision_step_m: float = 0.1          # footprint checks along the path
     lookahead_m: float = 1.0               # after each scan the path this far ahead must still be clear
+    drop_explored_goals: bool = True       # a move ends where a scan leaves its goal uninformative (as the
+                                           # closed loop's hybrid drops it); False: every goal driven to its end
     target_coverage: float = 0.95          # of the observable free cells: the episode is done
     max_path_m: float = 400.0              # truncation: travelled distance
     max_steps: int = 300                   # truncation: steps

@@ -156,3 +156,28 @@ def test_bench_env_prints_steps_per_second_and_the_parts(tmp_path):
     assert parts["follow (motion, footprint, sensing)"] >= parts["follow: map update"]
     assert "steps/s" in proc.stdout
     assert_clean_error(run_cli("bench", "env", "--map", str(tmp_path / "missing.yaml")))
+
+
+def test_a_goal_explored_on_the_way_ends_the_move_there():
+    """As the closed-loop hybrid drops a goal whose information gain fell below its keep level, the env's move
+    ends at the scan that explored it; with the option off the same step drives the whole path."""
+    rng = np.random.default_rng(5)
+    on = ExploreEnv([MAP], EnvConfig(drop_explored_goals=True), seed=3)
+    off = ExploreEnv([MAP], EnvConfig(drop_explored_goals=False), seed=3)
+    obs_on, _ = on.reset(seed=11)
+    obs_off, _ = off.reset(seed=11)
+    for _ in range(60):
+        assert np.array_equal(obs_on["frame"], obs_off["frame"])      # identical until the first early end
+        far = np.nonzero(obs_on["mask"])[0]
+        action = int(far[-1]) if far.size and rng.random() < 0.5 else _valid(obs_on, rng)
+        obs_on, _, t1, u1, info_on = on.step(action)
+        obs_off, _, t2, u2, info_off = off.step(action)
+        if info_on["dropped"]:
+            assert info_on["path_m"] < info_off["path_m"] - 0.3
+            assert info_off["dropped"] == 0
+            return
+        assert info_on["path_m"] == pytest.approx(info_off["path_m"])
+        if t1 or u1 or t2 or u2:
+            obs_on, _ = on.reset(seed=12)
+            obs_off, _ = off.reset(seed=12)
+    pytest.fail("no move ended early in 60 steps")

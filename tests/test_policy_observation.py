@@ -85,6 +85,14 @@ def test_every_layout_has_81_unique_goals(layout):
     assert table.same_as(table.to_dict())
 
 
+def test_rings6_reaches_the_window_edge():
+    r = np.hypot(*action_table("rings6").offsets_m.T)
+    assert sorted(set(np.round(r, 6))) == [2.0, 4.0, 6.0]
+    assert r.max() < 0.5 * ObservationSpec().window_m          # every goal is inside what the network sees
+    bearings = np.round(np.degrees(np.arctan2(*action_table("rings6").offsets_m.T[::-1])), 6)
+    assert len(set(bearings)) == N_ACTIONS                      # no two goals share a bearing
+
+
 def test_layouts_differ_and_the_metadata_check_sees_it():
     tables = {name: action_table(name) for name in LAYOUTS}
     for a in LAYOUTS:

@@ -5,6 +5,9 @@ Layouts (the paper's Fig. 7 shows the layout matters; ``hexplore train --layout`
 - ``grid9x9``: a 9 x 9 lattice, 0.75 m apart, +-3 m forward and sideways (the centre is the robot: always invalid).
 - ``rings``: 3 rings (1, 2, 3 m) x 27 directions, each ring turned by a third of a step against the one inside it
   so no two goals share a bearing.
+- ``rings6``: ``rings`` at 2, 4 and 6 m (the 12.6 m window's reach): in the training env, ``frontier``'s goals
+  mapped to the nearest valid action explore as well as ``frontier`` itself (paired median path to 95 % 1.00x on
+  the validation maps), where ``rings``' 3 m reach costs 1.06x: a short window forces short hops.
 - ``polar9``: 9 directions (40 deg apart, one straight ahead) x 9 ranges (0.5 .. 3.7 m, 0.4 m apart).
 """
 from __future__ import annotations
@@ -15,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 N_ACTIONS = 81
-LAYOUTS = ("rings", "grid9x9", "polar9")
+LAYOUTS = ("rings", "rings6", "grid9x9", "polar9")
 
 
 @dataclass(frozen=True, eq=False)
@@ -55,9 +58,9 @@ def action_table(layout: str = "rings") -> ActionTable:
         v = np.arange(-4, 5) * 0.75
         f, l = np.meshgrid(v[::-1], v[::-1], indexing="ij")      # row-major: far-left first, like the image
         offsets = np.stack([f.ravel(), l.ravel()], axis=1)
-    elif layout == "rings":
+    elif layout in ("rings", "rings6"):
         rows = []
-        for k, radius in enumerate((1.0, 2.0, 3.0)):
+        for k, radius in enumerate((1.0, 2.0, 3.0) if layout == "rings" else (2.0, 4.0, 6.0)):
             a = 2.0 * math.pi * (np.arange(27) + k / 3.0) / 27
             rows.append(np.stack([radius * np.cos(a), radius * np.sin(a)], axis=1))
         offsets = np.concatenate(rows)

@@ -124,12 +124,16 @@ def info_gain_kernel(tri, origin_x, origin_y, res, gx, gy, n_rays, r_min, r_max,
 
 def info_gain(snapshot: MapSnapshot, goals_xy_m: np.ndarray, config: PolicyConfig) -> np.ndarray:
     """Information gain (m^2) of each goal point (from its cell centre)."""
-    geo = snapshot.geometry
-    iy, ix = geo.cells_of(goals_xy_m)
+    return info_gain_on(snapshot.tri, snapshot.geometry, goals_xy_m, config)
+
+
+def info_gain_on(tri: np.ndarray, geo, goals_xy_m: np.ndarray, config: PolicyConfig) -> np.ndarray:
+    """``info_gain`` on a bare tri-state grid and its geometry (the training env's map between snapshots)."""
+    iy, ix = geo.cells_of(np.asarray(goals_xy_m, np.float64).reshape(-1, 2))
     gx = geo.origin_x_m + (ix + 0.5) * geo.resolution_m
     gy = geo.origin_y_m + (iy + 0.5) * geo.resolution_m
     out = np.zeros(len(gx), np.float64)
-    info_gain_kernel(np.ascontiguousarray(snapshot.tri), geo.origin_x_m, geo.origin_y_m, geo.resolution_m, gx, gy,
+    info_gain_kernel(np.ascontiguousarray(tri), geo.origin_x_m, geo.origin_y_m, geo.resolution_m, gx, gy,
                      config.info_rays, config.info_min_range_m, config.info_range_m, out)
     return out
 
