@@ -10,9 +10,9 @@ import json
 from pathlib import Path
 
 from runtime.cli import CliError, json_dumps, non_negative_int, positive_int, seed
-from runtime.policy.actions import LAYOUTS
 
 PROFILE_NAMES = ("paper", "budget")
+LAYOUTS = ("rings", "rings6", "grid9x9", "polar9")   # runtime.policy.actions.LAYOUTS, not imported: it needs numpy
 
 
 def register(commands) -> None:

@@ -85,6 +85,11 @@ def test_every_layout_has_81_unique_goals(layout):
     assert table.same_as(table.to_dict())
 
 
+def test_the_training_cli_offers_every_layout():
+    from export.commands import LAYOUTS as CLI_LAYOUTS           # a copy there: the parser must not import numpy
+    assert CLI_LAYOUTS == LAYOUTS
+
+
 def test_rings6_reaches_the_window_edge():
     r = np.hypot(*action_table("rings6").offsets_m.T)
     assert sorted(set(np.round(r, 6))) == [2.0, 4.0, 6.0]

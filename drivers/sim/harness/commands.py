@@ -56,6 +56,9 @@ def register(commands) -> None:
     commands.lazy("bench", "latency", "latency of map update, rescue, explore_lite, A* and DWA on the committed "
                   "bench scene, every library on one thread", "runtime.bench.latency", "register_bench_latency",
                   group_help="benchmarks (print numbers)")
+    commands.lazy("bench", "report", "the explorers' comparison from finished bench explore folders: paired path "
+                  "ratios, decision times, DQN share, coverage pictures", "runtime.bench.explore_report",
+                  "register_bench_report", group_help="benchmarks (print numbers)")
     commands.lazy("bench", "sim", "one whole lock-step run: sim seconds / wall seconds and the per-stage table",
                   "runtime.bench.sim_speed", "register_bench_sim", group_help="benchmarks (print numbers)")
     commands.lazy("maps", "import", "convert downloaded DungeonMaps PNGs / HouseExpo JSON plans into map YAML + PNG "
