@@ -45,6 +45,17 @@ def register(commands) -> None:
     b.add_argument("--seed", type=seed, default=0)
     b.add_argument("--json", type=Path, metavar="FILE", help="also write the figures as JSON")
 
+    c = commands.command("bench", "env-ceiling", "what an action layout costs before learning: the experts to "
+                         "their own goals and through the layout, and random actions, on the validation maps in "
+                         "the training env", _bench_ceiling, group_help="benchmarks")
+    c.add_argument("--layout", default="rings", choices=LAYOUTS, help="action layout (default rings)")
+    c.add_argument("--maps", type=Path, metavar="DIR", help="maps folder (default $HEXPLORE_MAPS)")
+    c.add_argument("--eval-maps", type=positive_int, default=30, metavar="N", help="validation maps (default 30)")
+    c.add_argument("--seed", type=seed, default=0, help="the training run's seed: the same starts as its evaluation")
+    c.add_argument("--no-drop", action="store_true", help="drive every goal to its end (the env before "
+                   "drop_explored_goals)")
+    c.add_argument("--json", type=Path, metavar="FILE", help="also write the rows and per-map paths as JSON")
+
     e = commands.top("export", "export a training checkpoint to the ONNX model the runtime loads", _export)
     e.add_argument("checkpoint", type=Path, nargs="?", metavar="CHECKPOINT", help="latest.pt / best.pt")
     e.add_argument("--out", type=Path, metavar="FILE.onnx", help="e.g. runtime/models/NAME.onnx")
@@ -176,6 +187,22 @@ def _bench_env(args: argparse.Namespace) -> int:
     except MapFileError as exc:
         raise CliError(str(exc)) from None
     print_bench(result)
+    if args.json is not None:
+        args.json.write_text(json_dumps(result, indent=1) + "\n")
+    return 0
+
+
+def _bench_ceiling(args: argparse.Namespace) -> int:
+    if args.maps is not None and not args.maps.is_dir():
+        raise CliError(f"{args.maps}: no such maps folder")
+    from .env import EnvConfig
+    from .env_ceiling import env_ceiling
+    from .env_maps import MapsError
+    try:
+        result = env_ceiling(args.layout, args.maps, args.eval_maps, args.seed,
+                             EnvConfig(layout=args.layout, drop_explored_goals=not args.no_drop))
+    except MapsError as exc:
+        raise CliError(str(exc)) from None
     if args.json is not None:
         args.json.write_text(json_dumps(result, indent=1) + "\n")
     return 0

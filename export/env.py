@@ -19,8 +19,8 @@ Reward: ``entropy_per_bit * (-dH) - path_per_m * path - turn_per_rad * |dheading
 (``drivers.sim.harness.observable``) known free, or no frontier left; truncation at ``max_path_m`` travelled or
 ``max_steps`` steps. Deterministic for a seed: the map, the start pose and the sensor noise all come from it.
 
-The motion is idealised (the path is followed exactly; no DWA): the env's fast moves are for training only, and
-every closed-loop benchmark runs the real controller in the simulator.
+The motion (``env_motion.EnvMotion``) is idealised (the path is followed exactly; no DWA): the env's fast moves are
+for training only, and every closed-loop benchmark runs the real controller in the simulator.
 """
 from __future__ import annotations
 
@@ -45,16 +45,17 @@ from runtime.mapping.mapio import FREE, MapFile, load_map
 from runtime.mapping.pose_buffer import PoseBuffer
 from runtime.mapping.snapshot import MapSnapshot
 from runtime.mapping.stage import MapStage
-from runtime.messages import Done, Goal, Pose2D
+from runtime.messages import Done, Goal
 from runtime.planning.astar import AStarPlanner
 from runtime.planning.failures import PlanningFailure
 from runtime.policy.actions import N_ACTIONS, action_table
 from runtime.policy.observation import ObservationBuilder, ObservationSpec
-from runtime.policy.validity import Validity, action_validity, info_gain_on
+from runtime.policy.validity import Validity, action_validity
 from runtime.robot import RobotGeometry
 
 from .env_config import EnvConfig, RewardConfig  # noqa: F401  (re-exported)
-from .env_geometry import body_hits, clear_cells, densify, open_start
+from .env_geometry import clear_cells, densify, open_start
+from .env_motion import EnvMotion
 from .env_maps import map_splits  # noqa: F401  (re-exported: the trainer's entry point for the splits)
 
 
@@ -85,7 +86,7 @@ class _Episode:
     done: bool = False
 
 
-class ExploreEnv(gym.Env):
+class ExploreEnv(EnvMotion, gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, maps: list[Path] | list[str], config: EnvConfig | None = None, seed: int = 0) -> None:
@@ -154,14 +155,25 @@ class ExploreEnv(gym.Env):
         action = int(action)
         if not 0 <= action < N_ACTIONS:
             raise ValueError(f"action {action} outside 0..{N_ACTIONS - 1}")
-        w = self.config.reward
+        return self._step_to(None if not ep.validity.mask[action] else ep.validity.goals_xy_m[action])
+
+    def step_goal(self, goal_xy: tuple[float, float]):
+        """One step to a goal point (odom frame) instead of an action: the experts' own goals, to measure what the
+        action window costs them (``hexplore bench env-ceiling``). Same rules, rewards and rescue as ``step``."""
+        ep = self._ep
+        if ep is None or ep.done:
+            raise RuntimeError("step_goal() after the episode ended: call reset()")
+        return self._step_to(np.asarray(goal_xy, np.float64))
+
+    def _step_to(self, goal_xy):
+        ep, w = self._ep, self.config.reward
         ep.steps += 1
         if not ep.validity.mask.any():             # nothing valid: this step is a rescue, charged to it
             return self._after_move(0.0, 0.0, 0.0)
         self._step_turn = 0.0
-        if not ep.validity.mask[action]:
+        if goal_xy is None:
             return self._finish_step(-w.invalid_penalty, invalid=True)
-        goal = self.adapter.snap(ep.snapshot, *ep.validity.goals_xy_m[action])
+        goal = self.adapter.snap(ep.snapshot, *goal_xy)
         moved = self._travel(goal) if goal is not None else None
         if moved is None:                      # the planner refused a goal the mask allowed: treat as invalid
             return self._finish_step(-w.invalid_penalty, invalid=True)
@@ -191,18 +203,11 @@ class ExploreEnv(gym.Env):
         expert has nothing to say."""
         ep = self._ep
         valid = ep.validity.mask
-        if not valid.any():
+        target = self.expert_goal(name)
+        if target is None:
             return None
-        expert = ep.experts.get(name)
-        if expert is None:
-            expert = ep.experts[name] = make_explorer(name, self.config.explore, ep.experts["seed"])
-        result = expert.step(ep.snapshot, ep.t_s, ep.path_m)
-        if not isinstance(result, Goal):
-            return None
-        expert.report(result, "preempted")          # decide afresh next time: the policy, not the expert, moved
         x, y = ep.snapshot.robot_xy_m
         yaw = ep.snapshot.robot_yaw_rad
-        target = (result.x_m, result.y_m)
         radius = float(np.hypot(self.table.offsets_m[:, 0], self.table.offsets_m[:, 1]).max())
         if math.hypot(target[0] - x, target[1] - y) > radius:
             try:
@@ -215,6 +220,21 @@ class ExploreEnv(gym.Env):
                 if out.size:
                     target = tuple(dense[max(out[0] - 1, 0)])
         return self.table.nearest(x, y, yaw, target, allowed=valid)
+
+    def expert_goal(self, name: str) -> tuple[float, float] | None:
+        """Where the expert explorer ``name`` would go now (odom frame); None when no action is valid (the step
+        is a rescue) or the expert has nothing to say. The expert decides afresh at every call."""
+        ep = self._ep
+        if not ep.validity.mask.any():
+            return None
+        expert = ep.experts.get(name)
+        if expert is None:
+            expert = ep.experts[name] = make_explorer(name, self.config.explore, ep.experts["seed"])
+        result = expert.step(ep.snapshot, ep.t_s, ep.path_m)
+        if not isinstance(result, Goal):
+            return None
+        expert.report(result, "preempted")          # decide afresh next time: the policy, not the expert, moved
+        return (result.x_m, result.y_m)
 
     # ------------------------------------------------------------------ internals
     def _load(self, path: Path):
@@ -334,124 +354,3 @@ class ExploreEnv(gym.Env):
             ep.cov_index = (geo, iy[inside], ix[inside], max(1, rows.size))
         _, iy, ix, n = ep.cov_index
         return float(np.count_nonzero(ep.stage.grid.tri[iy, ix] == FREE)) / n
-
-    # ------------------------------------------------------------------ motion and sensing
-    def _travel(self, goal_odom) -> tuple[float, float, float, bool] | None:
-        """Plan and follow; (path m, turning rad, entropy change bits, collided) or None when A* refuses."""
-        ep = self._ep
-        x, y = ep.snapshot.robot_xy_m
-        t0 = time.perf_counter()
-        try:
-            path = self.planner.plan(ep.snapshot, (x, y), tuple(goal_odom)).xy_m
-        except PlanningFailure:
-            return None
-        finally:
-            self.times.add("astar", time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        result = self._follow(path, self._keep_gain(goal_odom))
-        self.times.add("follow (motion, footprint, sensing)", time.perf_counter() - t0)
-        ep.path_m += result[0]
-        self._refresh()
-        return result
-
-    def _keep_gain(self, goal_odom) -> tuple[np.ndarray, float] | None:
-        """(goal, gain below which it is dropped) as the closed-loop hybrid keeps a goal: while its information
-        gain stays at least min(min_info_gain_m2, half its gain when chosen). None: goals are driven to the end."""
-        if not self.config.drop_explored_goals:
-            return None
-        goal = np.asarray(goal_odom, np.float64).reshape(1, 2)
-        gain = float(info_gain_on(self._ep.snapshot.tri, self._ep.snapshot.geometry, goal, self.policy)[0])
-        return goal, min(self.policy.min_info_gain_m2, 0.5 * gain)
-
-    def _explored(self, keep: tuple[np.ndarray, float] | None) -> bool:
-        """Whether the goal's information gain on the live grid has fallen below its keep level."""
-        if keep is None:
-            return False
-        grid = self._ep.stage.grid
-        return float(info_gain_on(grid.tri, grid.geometry, keep[0], self.policy)[0]) < keep[1]
-
-    def _follow(self, path_odom: np.ndarray, keep=None) -> tuple[float, float, float, bool]:
-        """Drive the path: (path m, turning rad, entropy change bits, collided). After every scan the next
-        ``lookahead_m`` of the path is checked against the updated inflation (as the runtime replans on each map
-        update): a wall just seen ends the move there, with a final scan, instead of driving into it. A goal that
-        a scan on the way leaves uninformative (``_keep_gain``) ends the move there too: the closed loop drops
-        such a goal at its next replan and decides afresh, so a step must not charge the rest of the path."""
-        ep, cfg = self._ep, self.config
-        dense = densify(np.asarray(path_odom, np.float64), cfg.collision_step_m)
-        pts = ep.odom_of_map.inverse().apply(dense)
-        x, y, yaw = ep.pose_map
-        travelled = turned = d_entropy = 0.0
-        since_scan = 0.0
-        for k in range(1, len(pts)):
-            dx, dy = pts[k, 0] - x, pts[k, 1] - y
-            length = math.hypot(dx, dy)
-            if length < 1e-9:
-                continue
-            heading = math.atan2(dy, dx)
-            turn = math.remainder(heading - yaw, 2.0 * math.pi)
-            if abs(turn) > 1e-6:
-                if ep.world.collides(x, y, heading) or not (
-                        self._turn_clear(x, y, yaw, turn)
-                        or self._turn_clear(x, y, yaw, turn - math.copysign(2.0 * math.pi, turn))):
-                    ep.turn_contacts += 1      # DWA would arc here instead of spinning: counted, not a collision
-                turned += abs(turn)
-                yaw = heading
-            if ep.world.collides(pts[k, 0], pts[k, 1], yaw):
-                if body_hits(ep.world, pts[k, 0], pts[k, 1], self._body_radius_m):
-                    ep.pose_map = (x, y, yaw)
-                    d_entropy += self._scan(final=True)
-                    return travelled, turned, d_entropy, True
-                ep.scrapes += 1        # a corner, at a heading DWA would not hold here: counted, not a collision
-            x, y = float(pts[k, 0]), float(pts[k, 1])
-            travelled += length
-            since_scan += length
-            if since_scan >= cfg.scan_spacing_m - 1e-9 and k < len(pts) - 1:
-                ep.pose_map = (x, y, yaw)
-                d_entropy += self._scan(final=False)
-                since_scan = 0.0
-                if self._blocked_ahead(dense[k + 1:k + 1 + int(cfg.lookahead_m / cfg.collision_step_m)]):
-                    break
-                if self._explored(keep):
-                    ep.dropped += 1
-                    break
-        ep.pose_map = (x, y, yaw)
-        d_entropy += self._scan(final=True)
-        return travelled, turned, d_entropy, False
-
-    def _blocked_ahead(self, ahead_odom: np.ndarray) -> bool:
-        """Whether any of these odom points is now inside the (live) inflation."""
-        if ahead_odom.shape[0] == 0:
-            return False
-        stage = self._ep.stage
-        geo = stage.grid.geometry
-        iy, ix = geo.cells_of(ahead_odom)
-        inside = (iy >= 0) & (ix >= 0) & (iy < geo.height) & (ix < geo.width)
-        return bool(np.any(stage.layers.lethal[iy[inside], ix[inside]]))
-
-    def _turn_clear(self, x: float, y: float, yaw: float, turn: float) -> bool:
-        """Whether spinning in place by ``turn`` (sampled every 15 deg) keeps the footprint off the walls."""
-        world = self._ep.world
-        n = int(abs(turn) / math.radians(15.0))
-        return not any(world.collides(x, y, yaw + math.copysign(math.radians(15.0) * j, turn))
-                       for j in range(1, n + 1))
-
-    def _scan(self, final: bool) -> float:
-        """One revolution from the current true pose (the robot holds still while it turns); returns dH bits."""
-        ep = self._ep
-        sc = ep.scanner
-        t_start = sc.t0_s + sc.next_revolution * sc.period_s
-        t_end = t_start + sc.period_s
-        odom = ep.odom_of_map.compose(Transform2D(*ep.pose_map))
-        for t in (t_start + 1e-6, t_end):
-            ep.poses.add(Pose2D(t, odom.x_m, odom.y_m, odom.yaw_rad))
-        t0 = time.perf_counter()
-        scan = sc.scan(ep.pose_map)
-        t1 = time.perf_counter()
-        ep.stage.make_snapshots = final
-        update = ep.stage.step(scan, ep.poses, t_end)
-        self.times.add("follow: scan2d sensor", t1 - t0)
-        self.times.add("follow: map update", time.perf_counter() - t1)
-        ep.t_s = t_end
-        if final:
-            ep.snapshot = update.snapshot
-        return update.stats.delta_entropy_bits if update.stats is not None else 0.0

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -148,7 +149,6 @@ def test_bench_env_prints_steps_per_second_and_the_parts(tmp_path):
     out = tmp_path / "env.json"
     proc = run_cli("bench", "env", "--map", str(MAP), "--steps", "20", "--json", str(out))
     assert proc.returncode == 0, proc.stderr[-500:]
-    import json
     result = json.loads(out.read_text())
     assert result["steps"] >= 20 and result["steps_per_s"] > 0 and result["map"] == MAP.stem
     parts = result["ms_per_step"]
@@ -181,3 +181,36 @@ def test_a_goal_explored_on_the_way_ends_the_move_there():
             obs_on, _ = on.reset(seed=12)
             obs_off, _ = off.reset(seed=12)
     pytest.fail("no move ended early in 60 steps")
+
+
+def test_step_goal_drives_to_a_given_point_under_the_same_rules(env):
+    obs, _ = env.reset(seed=4)
+    action = int(np.nonzero(obs["mask"])[0][0])
+    goal = tuple(env._ep.validity.goals_xy_m[action])
+    twin = ExploreEnv([MAP], seed=3)
+    twin.reset(seed=4)
+    a = env.step(action)
+    b = twin.step_goal(goal)
+    assert np.array_equal(a[0]["frame"], b[0]["frame"]) and a[1] == pytest.approx(b[1])
+    assert a[4]["path_m"] == pytest.approx(b[4]["path_m"]) and b[4]["path_m"] > 0.3
+    inside_wall = ExploreEnv([MAP], seed=3)
+    inside_wall.reset(seed=4)
+    *_, info = inside_wall.step_goal((1e6, 1e6))                 # nowhere the adapter can snap to: invalid
+    assert info["invalid"] and info["path_m"] == 0.0
+
+
+def test_env_ceiling_reports_each_expert_own_and_mapped(cli, tmp_path):
+    maps = tmp_path / "maps" / "dev"
+    maps.mkdir(parents=True)
+    for suffix in (".yaml", ".png"):
+        (maps / MAP.with_suffix(suffix).name).write_bytes(MAP.with_suffix(suffix).read_bytes())
+    out = tmp_path / "ceiling.json"
+    proc = cli("bench", "env-ceiling", "--layout", "rings6", "--maps", str(tmp_path / "maps"), "--eval-maps", "1",
+               "--json", str(out), timeout=600)
+    assert proc.returncode == 0, proc.stderr[-800:]
+    rows = {r["policy"]: r for r in json.loads(out.read_text())["rows"]}
+    assert set(rows) == {"nearest", "nearest@rings6", "frontier", "frontier@rings6", "random"}
+    for name in ("nearest", "frontier"):
+        own, mapped = rows[name]["median_dist_to_95"], rows[f"{name}@rings6"]["median_dist_to_95"]
+        assert own and mapped and rows[f"{name}@rings6"]["paired_over_own"] == pytest.approx(mapped / own)
+    assert "frontier@rings6" in proc.stdout and "paired / own goals" in proc.stdout

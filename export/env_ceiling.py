@@ -1,0 +1,79 @@
+"""``hexplore bench env-ceiling``: what an action layout costs before any learning, in the training env.
+
+On the validation maps, from the same seeded starts as the trainer's evaluation (so the numbers sit beside
+``eval_log.csv``), each expert explorer drives the env twice: to its own goals (``env.step_goal``) and through the
+layout, its goal mapped to the nearest valid action (``env.expert_action``, what the demonstrations record).
+Uniform random valid actions give the floor. A layout whose mapped experts lose to their own goals caps what a
+policy choosing among its actions can reach; the paired ratio (mapped / own, same map and start) says by how much.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .env import EnvConfig, ExploreEnv
+from .env_maps import map_splits
+
+EXPERTS = ("nearest", "frontier")
+
+
+def run_policy(env: ExploreEnv, maps: list[Path], seed: int, policy: str) -> dict[str, float | None]:
+    """{map stem: path to 95 % or None} for one policy: ``EXPERT`` (own goals), ``EXPERT@layout`` or ``random``."""
+    rng = np.random.default_rng(0)
+    out = {}
+    for i, path in enumerate(maps):
+        obs, info = env.reset(seed=seed * 7919 + i, options={"map": path})     # the trainer's evaluation starts
+        done = False
+        while not done:
+            name, _, mapped = policy.partition("@")
+            goal = action = None
+            if policy == "random" or mapped:
+                action = env.expert_action(name) if mapped else None
+            else:
+                goal = env.expert_goal(name)
+            if goal is not None:
+                obs, _, term, trunc, info = env.step_goal(goal)
+            else:
+                if action is None:             # random, or the expert has nothing to say: any valid action
+                    valid = np.flatnonzero(obs["mask"])
+                    action = int(rng.choice(valid)) if valid.size else 0
+                obs, _, term, trunc, info = env.step(action)
+            done = term or trunc
+        out[info["map"]] = info["dist_to_95"]
+    return out
+
+
+def env_ceiling(layout: str, maps_dir: Path | None = None, eval_maps: int = 30, seed: int = 0,
+                config: EnvConfig | None = None, progress=print) -> dict:
+    splits = map_splits(maps_dir)
+    maps = (splits["validation"] or splits["train"])[:eval_maps]
+    cfg = config or EnvConfig(layout=layout)
+    env = ExploreEnv(maps, cfg, seed=seed + 99)           # the trainer's evaluation env seed
+    policies = [p for e in EXPERTS for p in (e, f"{e}@{layout}")] + ["random"]
+    results, rows = {}, []
+    for policy in policies:
+        t0 = time.perf_counter()
+        results[policy] = run_policy(env, maps, seed, policy)
+        rows.append(_row(policy, results[policy], results.get(policy.split("@")[0]) if "@" in policy else None,
+                         time.perf_counter() - t0))
+        if progress is not None:
+            progress(format_row(rows[-1]))
+    return {"layout": layout, "maps": len(maps), "seed": seed, "drop_explored_goals": cfg.drop_explored_goals,
+            "rows": rows, "per_map": results}
+
+
+def _row(policy: str, result: dict, own: dict | None, wall_s: float) -> dict:
+    reached = [d for d in result.values() if d is not None]
+    ratios = [result[m] / own[m] for m in result if own and result[m] and own.get(m)]
+    return {"policy": policy, "reached": len(reached), "maps": len(result),
+            "median_dist_to_95": float(np.median(reached)) if reached else None,
+            "paired_over_own": float(np.median(ratios)) if ratios else None, "wall_s": round(wall_s, 1)}
+
+
+def format_row(row: dict) -> str:
+    med = "-" if row["median_dist_to_95"] is None else f"{row['median_dist_to_95']:.1f} m"
+    ratio = "" if row["paired_over_own"] is None else f", paired / own goals {row['paired_over_own']:.3f}"
+    return (f"{row['policy']:<22} reached 95 % {row['reached']}/{row['maps']}, median path {med}{ratio} "
+            f"({row['wall_s']:.0f} s)")
