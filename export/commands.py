@@ -27,6 +27,8 @@ def register(commands) -> None:
     t.add_argument("--dueling", choices=("on", "off"), help="override the profile's dueling head")
     t.add_argument("--n-step", type=positive_int, metavar="N", help="override the profile's n-step returns")
     t.add_argument("--prioritized", action="store_true", help="prioritized replay (proportional)")
+    t.add_argument("--epsilon", nargs=3, type=float, metavar=("START", "END", "STEPS"),
+                   help="override the profile's exploration: epsilon linear from START to END over STEPS env steps")
     t.add_argument("--no-demos", action="store_true", help="no DQfD demonstrations")
     t.add_argument("--demo-steps", type=non_negative_int, metavar="N", help="override the profile's demonstration env steps")
     t.add_argument("--pretrain-updates", type=non_negative_int, metavar="N", help="override the profile's demo pre-training")
@@ -112,6 +114,11 @@ def _train(args: argparse.Namespace) -> int:
         over["n_step"] = args.n_step
     if args.prioritized:
         over["prioritized"] = True
+    if args.epsilon is not None:
+        start, end, steps = args.epsilon
+        if not (0.0 <= end <= start <= 1.0 and steps >= 1 and float(steps).is_integer()):
+            raise CliError("--epsilon START END STEPS: 0 <= END <= START <= 1 and STEPS a whole number >= 1")
+        over.update(eps_start=start, eps_end=end, eps_decay_steps=int(steps))
     if args.no_demos:
         over["demos"] = False
     for name in ("demo_steps", "pretrain_updates"):

@@ -106,6 +106,10 @@ def test_export_checkpoint_parity_and_metadata(run200, tmp_path):
 def test_cli_bad_input_is_one_line(tmp_path):
     assert_clean_error(run_cli("train", "--profile", "nope", "--out", str(tmp_path / "a")))
     assert_clean_error(run_cli("train", "--out", str(tmp_path / "b"), "--maps", str(tmp_path / "missing")))
+    for bad in (("0.1", "0.5", "100"), ("1.5", "0.1", "100"), ("0.5", "0.1", "0"), ("0.5", "0.1", "2.5")):
+        line = assert_clean_error(run_cli("train", "--out", str(tmp_path / "c"), "--epsilon", *bad))
+        assert "--epsilon" in line
+    assert not (tmp_path / "c").exists()
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"\x00not a checkpoint" * 10)
     assert_clean_error(run_cli("export", str(junk), "--out", str(tmp_path / "x.onnx")))
@@ -126,9 +130,13 @@ def test_cli_train_then_export(tmp_path):
     out = tmp_path / "run"
     proc = run_cli("train", "--profile", "budget", "--out", str(out), "--maps", str(MAPS), "--steps", "30",
                    "--demo-steps", "10", "--pretrain-updates", "2", "--eval-every", "0", "--no-progress",
-                   "--no-gru", "--seed", "2", timeout=240)
+                   "--no-gru", "--seed", "2", "--epsilon", "0.3", "0.1", "20", timeout=240)
     assert proc.returncode == 0, proc.stderr[-800:]
     assert '"env_steps": 30' in proc.stdout and (out / "latest.pt").exists()
+    import csv
+    for row in csv.DictReader(open(out / "train_log.csv")):       # the schedule asked for, not the profile's
+        steps = int(row["env_steps"])
+        assert float(row["epsilon"]) == pytest.approx(max(0.1, 0.3 - 0.2 * steps / 20), abs=0.011)   # +-1 step
     line = assert_clean_error(run_cli("train", "--out", str(out), "--maps", str(MAPS), "--steps", "40"))
     assert "--resume" in line
     model = tmp_path / "m.onnx"
