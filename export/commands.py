@@ -56,6 +56,9 @@ def register(commands) -> None:
     c.add_argument("--seed", type=seed, default=0, help="the training run's seed: the same starts as its evaluation")
     c.add_argument("--no-drop", action="store_true", help="drive every goal to its end (the env before "
                    "drop_explored_goals)")
+    c.add_argument("--map-starts", action="store_true", help="start at each map's own start pose (as bench explore)")
+    c.add_argument("--closed-loop", type=Path, metavar="DIR", help="a bench explore folder of the same maps: pair "
+                   "each expert's env paths with its closed-loop ones (use with --map-starts)")
     c.add_argument("--json", type=Path, metavar="FILE", help="also write the rows and per-map paths as JSON")
 
     e = commands.top("export", "export a training checkpoint to the ONNX model the runtime loads", _export)
@@ -202,12 +205,15 @@ def _bench_env(args: argparse.Namespace) -> int:
 def _bench_ceiling(args: argparse.Namespace) -> int:
     if args.maps is not None and not args.maps.is_dir():
         raise CliError(f"{args.maps}: no such maps folder")
+    if args.closed_loop is not None and not (args.closed_loop / "sweep.json").is_file():
+        raise CliError(f"{args.closed_loop}: not a bench explore folder (no sweep.json)")
     from .env import EnvConfig
     from .env_ceiling import env_ceiling
     from .env_maps import MapsError
     try:
         result = env_ceiling(args.layout, args.maps, args.eval_maps, args.seed,
-                             EnvConfig(layout=args.layout, drop_explored_goals=not args.no_drop))
+                             EnvConfig(layout=args.layout, drop_explored_goals=not args.no_drop,
+                                       random_start=not args.map_starts), closed_loop=args.closed_loop)
     except MapsError as exc:
         raise CliError(str(exc)) from None
     if args.json is not None:

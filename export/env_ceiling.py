@@ -5,9 +5,14 @@ On the validation maps, from the same seeded starts as the trainer's evaluation 
 layout, its goal mapped to the nearest valid action (``env.expert_action``, what the demonstrations record).
 Uniform random valid actions give the floor. A layout whose mapped experts lose to their own goals caps what a
 policy choosing among its actions can reach; the paired ratio (mapped / own, same map and start) says by how much.
+
+``map_starts`` starts every episode at the map's own start pose instead (as ``bench explore`` does), and
+``closed_loop`` (a ``bench explore`` folder of the same maps) pairs each expert's own-goal paths with its
+closed-loop ones: how far the env's idealised motion and sensing sit from the real controller's.
 """
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -45,8 +50,17 @@ def run_policy(env: ExploreEnv, maps: list[Path], seed: int, policy: str) -> dic
     return out
 
 
+def closed_loop_paths(folder: Path, explorer: str) -> dict[str, float | None]:
+    """{map stem: distance to the target} of ``explorer``'s runs in a ``bench explore`` folder."""
+    out = {}
+    for path in Path(folder).glob(f"*/{explorer}/summary.json"):
+        s = json.loads(path.read_text())
+        out[s["map"]] = s["distance_to_target_m"]
+    return out
+
+
 def env_ceiling(layout: str, maps_dir: Path | None = None, eval_maps: int = 30, seed: int = 0,
-                config: EnvConfig | None = None, progress=print) -> dict:
+                config: EnvConfig | None = None, progress=print, closed_loop: Path | None = None) -> dict:
     splits = map_splits(maps_dir)
     maps = (splits["validation"] or splits["train"])[:eval_maps]
     cfg = config or EnvConfig(layout=layout)
@@ -58,10 +72,15 @@ def env_ceiling(layout: str, maps_dir: Path | None = None, eval_maps: int = 30, 
         results[policy] = run_policy(env, maps, seed, policy)
         rows.append(_row(policy, results[policy], results.get(policy.split("@")[0]) if "@" in policy else None,
                          time.perf_counter() - t0))
+        if closed_loop is not None and "@" not in policy and policy != "random":
+            real = closed_loop_paths(closed_loop, policy)
+            ratios = [results[policy][m] / real[m] for m in results[policy] if results[policy][m] and real.get(m)]
+            rows[-1]["env_over_closed_loop"] = float(np.median(ratios)) if ratios else None
+            rows[-1]["closed_loop_pairs"] = len(ratios)
         if progress is not None:
             progress(format_row(rows[-1]))
     return {"layout": layout, "maps": len(maps), "seed": seed, "drop_explored_goals": cfg.drop_explored_goals,
-            "rows": rows, "per_map": results}
+            "map_starts": not cfg.random_start, "rows": rows, "per_map": results}
 
 
 def _row(policy: str, result: dict, own: dict | None, wall_s: float) -> dict:
@@ -75,5 +94,7 @@ def _row(policy: str, result: dict, own: dict | None, wall_s: float) -> dict:
 def format_row(row: dict) -> str:
     med = "-" if row["median_dist_to_95"] is None else f"{row['median_dist_to_95']:.1f} m"
     ratio = "" if row["paired_over_own"] is None else f", paired / own goals {row['paired_over_own']:.3f}"
+    if row.get("env_over_closed_loop") is not None:
+        ratio += f", env / closed loop {row['env_over_closed_loop']:.3f} ({row['closed_loop_pairs']} maps)"
     return (f"{row['policy']:<22} reached 95 % {row['reached']}/{row['maps']}, median path {med}{ratio} "
             f"({row['wall_s']:.0f} s)")

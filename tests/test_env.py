@@ -13,6 +13,7 @@ from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 from export.env import EnvConfig, ExploreEnv, RewardConfig  # noqa: E402
 from export.env_maps import map_splits, split_names  # noqa: E402
+from tests.conftest import assert_clean_error  # noqa: E402
 
 MAP = Path(__file__).resolve().parents[1] / "drivers" / "sim" / "maps" / "dm_train_img_1605_c10.yaml"
 
@@ -205,10 +206,28 @@ def test_env_ceiling_reports_each_expert_own_and_mapped(cli, tmp_path):
     for suffix in (".yaml", ".png"):
         (maps / MAP.with_suffix(suffix).name).write_bytes(MAP.with_suffix(suffix).read_bytes())
     out = tmp_path / "ceiling.json"
+    closed = tmp_path / "closed_loop"                          # a bench explore folder's files for the same map
+    for name, dist in (("frontier", 40.0), ("nearest", 50.0)):
+        (closed / MAP.stem / name).mkdir(parents=True)
+        summary = {"map": MAP.stem, "distance_to_target_m": dist}
+        (closed / MAP.stem / name / "summary.json").write_text(json.dumps(summary))
+    line = assert_clean_error(cli("bench", "env-ceiling", "--maps", str(tmp_path / "maps"), "--closed-loop",
+                                  str(closed)))
+    assert "not a bench explore folder" in line
+    (closed / "sweep.json").write_text("{}")
     proc = cli("bench", "env-ceiling", "--layout", "rings6", "--maps", str(tmp_path / "maps"), "--eval-maps", "1",
-               "--json", str(out), timeout=600)
+               "--map-starts", "--closed-loop", str(closed), "--json", str(out), timeout=600)
     assert proc.returncode == 0, proc.stderr[-800:]
-    rows = {r["policy"]: r for r in json.loads(out.read_text())["rows"]}
+    doc = json.loads(out.read_text())
+    assert doc["map_starts"] is True
+    for row in doc["rows"]:
+        if row["policy"] in ("frontier", "nearest"):
+            env_path = doc["per_map"][row["policy"]][MAP.stem]
+            real = 40.0 if row["policy"] == "frontier" else 50.0
+            assert row["env_over_closed_loop"] == pytest.approx(env_path / real)
+        else:
+            assert "env_over_closed_loop" not in row
+    rows = {r["policy"]: r for r in doc["rows"]}
     assert set(rows) == {"nearest", "nearest@rings6", "frontier", "frontier@rings6", "random"}
     for name in ("nearest", "frontier"):
         own, mapped = rows[name]["median_dist_to_95"], rows[f"{name}@rings6"]["median_dist_to_95"]
