@@ -59,6 +59,8 @@ def register(commands) -> None:
     c.add_argument("--map-starts", action="store_true", help="start at each map's own start pose (as bench explore)")
     c.add_argument("--closed-loop", type=Path, metavar="DIR", help="a bench explore folder of the same maps: pair "
                    "each expert's env paths with its closed-loop ones (use with --map-starts)")
+    c.add_argument("--model", type=Path, metavar="FILE.onnx", help="also drive an ONNX policy (row 'model'; "
+                   "paired with the closed-loop folder's hybrid runs)")
     c.add_argument("--json", type=Path, metavar="FILE", help="also write the rows and per-map paths as JSON")
 
     e = commands.top("export", "export a training checkpoint to the ONNX model the runtime loads", _export)
@@ -207,14 +209,20 @@ def _bench_ceiling(args: argparse.Namespace) -> int:
         raise CliError(f"{args.maps}: no such maps folder")
     if args.closed_loop is not None and not (args.closed_loop / "sweep.json").is_file():
         raise CliError(f"{args.closed_loop}: not a bench explore folder (no sweep.json)")
+    from runtime.policy.config import PolicyConfig
+    from runtime.policy.model_meta import ModelRefused
+    from runtime.policy.session import PolicySession
+
     from .env import EnvConfig
     from .env_ceiling import env_ceiling
     from .env_maps import MapsError
     try:
+        session = PolicySession(args.model, PolicyConfig(layout=args.layout)) if args.model is not None else None
         result = env_ceiling(args.layout, args.maps, args.eval_maps, args.seed,
                              EnvConfig(layout=args.layout, drop_explored_goals=not args.no_drop,
-                                       random_start=not args.map_starts), closed_loop=args.closed_loop)
-    except MapsError as exc:
+                                       random_start=not args.map_starts), closed_loop=args.closed_loop,
+                             session=session)
+    except (MapsError, ModelRefused) as exc:
         raise CliError(str(exc)) from None
     if args.json is not None:
         args.json.write_text(json_dumps(result, indent=1) + "\n")

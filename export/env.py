@@ -41,7 +41,7 @@ from runtime.explore.base import make_explorer
 from runtime.explore.frontier import FrontierExplorer
 from runtime.explore.goal_adapter import GoalAdapter
 from runtime.frames import Transform2D
-from runtime.mapping.mapio import FREE, MapFile, load_map
+from runtime.mapping.mapio import FREE, OCCUPIED, UNKNOWN, MapFile, load_map
 from runtime.mapping.pose_buffer import PoseBuffer
 from runtime.mapping.snapshot import MapSnapshot
 from runtime.mapping.stage import MapStage
@@ -50,7 +50,7 @@ from runtime.planning.astar import AStarPlanner
 from runtime.planning.failures import PlanningFailure
 from runtime.policy.actions import N_ACTIONS, action_table
 from runtime.policy.observation import ObservationBuilder, ObservationSpec
-from runtime.policy.validity import Validity, action_validity
+from runtime.policy.validity import Validity, action_validity, info_gain_on
 from runtime.robot import RobotGeometry
 
 from .env_config import EnvConfig, RewardConfig  # noqa: F401  (re-exported)
@@ -201,6 +201,8 @@ class ExploreEnv(EnvMotion, gym.Env):
         """The valid action nearest to where the expert explorer ``name`` would go now: its goal when within the
         action window, else the point where its A* path leaves the window. None when nothing is valid or the
         expert has nothing to say."""
+        if name == "oracle":
+            return self.oracle_action()
         ep = self._ep
         valid = ep.validity.mask
         target = self.expert_goal(name)
@@ -220,6 +222,39 @@ class ExploreEnv(EnvMotion, gym.Env):
                 if out.size:
                     target = tuple(dense[max(out[0] - 1, 0)])
         return self.table.nearest(x, y, yaw, target, allowed=valid)
+
+    def oracle_action(self) -> int | None:
+        """A privileged teacher (it reads the truth, which no policy sees): the valid action whose goal would reveal
+        the most truly free, not yet known cells per metre of path, ``true gain / (path + 1 m)`` (the informed
+        greedy of ``../shared/tools/oracle_tour.py``, restricted to the action window). Rays stop at the truth's
+        walls, so a goal facing unknown space that is really a wall scores nothing. None when nothing is valid."""
+        ep = self._ep
+        valid = ep.validity.mask
+        if not valid.any():
+            return None
+        snap = ep.snapshot
+        goals = ep.validity.goals_xy_m[valid]
+        gain = info_gain_on(self._truth_unknown(snap), snap.geometry, goals, self.policy)
+        iy, ix = snap.geometry.cells_of(goals)
+        score = gain / (snap.reach_m[iy, ix] + 1.0)
+        return int(np.flatnonzero(valid)[int(np.argmax(score))])
+
+    def _truth_unknown(self, snap: MapSnapshot) -> np.ndarray:
+        """The belief grid's cells as the truth has them, with the truly free cells not yet known free UNKNOWN:
+        what a goal could still reveal (outside the truth, occupied)."""
+        geo = snap.geometry
+        ys, xs = np.mgrid[0:geo.height, 0:geo.width]
+        odom = np.stack([geo.origin_x_m + (xs.ravel() + 0.5) * geo.resolution_m,
+                         geo.origin_y_m + (ys.ravel() + 0.5) * geo.resolution_m], axis=1)
+        t = self._ep.truth
+        xy = self._ep.odom_of_map.inverse().apply(odom)
+        col = np.floor((xy[:, 0] - t.origin[0]) / t.resolution_m).astype(np.int64)
+        row = t.height - 1 - np.floor((xy[:, 1] - t.origin[1]) / t.resolution_m).astype(np.int64)
+        inside = (row >= 0) & (col >= 0) & (row < t.height) & (col < t.width)
+        truth_free = np.zeros(row.shape, bool)
+        truth_free[inside] = t.tri[row[inside], col[inside]] == FREE
+        truth_free = truth_free.reshape(geo.height, geo.width)
+        return np.where(truth_free, np.where(snap.tri == FREE, FREE, UNKNOWN), OCCUPIED).astype(np.uint8)
 
     def expert_goal(self, name: str) -> tuple[float, float] | None:
         """Where the expert explorer ``name`` would go now (odom frame); None when no action is valid (the step

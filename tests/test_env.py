@@ -14,6 +14,7 @@ from gymnasium.utils.env_checker import check_env  # noqa: E402
 from export.env import EnvConfig, ExploreEnv, RewardConfig  # noqa: E402
 from export.env_maps import map_splits, split_names  # noqa: E402
 from tests.conftest import assert_clean_error  # noqa: E402
+from tests.policy_models import conv_gru_model  # noqa: E402
 
 MAP = Path(__file__).resolve().parents[1] / "drivers" / "sim" / "maps" / "dm_train_img_1605_c10.yaml"
 
@@ -207,7 +208,7 @@ def test_env_ceiling_reports_each_expert_own_and_mapped(cli, tmp_path):
         (maps / MAP.with_suffix(suffix).name).write_bytes(MAP.with_suffix(suffix).read_bytes())
     out = tmp_path / "ceiling.json"
     closed = tmp_path / "closed_loop"                          # a bench explore folder's files for the same map
-    for name, dist in (("frontier", 40.0), ("nearest", 50.0)):
+    for name, dist in (("frontier", 40.0), ("nearest", 50.0), ("hybrid", 60.0)):
         (closed / MAP.stem / name).mkdir(parents=True)
         summary = {"map": MAP.stem, "distance_to_target_m": dist}
         (closed / MAP.stem / name / "summary.json").write_text(json.dumps(summary))
@@ -215,21 +216,41 @@ def test_env_ceiling_reports_each_expert_own_and_mapped(cli, tmp_path):
                                   str(closed)))
     assert "not a bench explore folder" in line
     (closed / "sweep.json").write_text("{}")
+    model = conv_gru_model(tmp_path / "m.onnx", hidden=8, layout="rings6")
     proc = cli("bench", "env-ceiling", "--layout", "rings6", "--maps", str(tmp_path / "maps"), "--eval-maps", "1",
-               "--map-starts", "--closed-loop", str(closed), "--json", str(out), timeout=600)
+               "--map-starts", "--closed-loop", str(closed), "--model", str(model), "--json", str(out), timeout=600)
     assert proc.returncode == 0, proc.stderr[-800:]
     doc = json.loads(out.read_text())
     assert doc["map_starts"] is True
     for row in doc["rows"]:
-        if row["policy"] in ("frontier", "nearest"):
+        if row["policy"] in ("frontier", "nearest", "model"):        # the model is paired with hybrid's runs
             env_path = doc["per_map"][row["policy"]][MAP.stem]
-            real = 40.0 if row["policy"] == "frontier" else 50.0
+            real = {"frontier": 40.0, "nearest": 50.0, "model": 60.0}[row["policy"]]
             assert row["env_over_closed_loop"] == pytest.approx(env_path / real)
         else:
             assert "env_over_closed_loop" not in row
     rows = {r["policy"]: r for r in doc["rows"]}
-    assert set(rows) == {"nearest", "nearest@rings6", "frontier", "frontier@rings6", "random"}
+    assert set(rows) == {"nearest", "nearest@rings6", "frontier", "frontier@rings6", "oracle@rings6", "random",
+                         "model"}
     for name in ("nearest", "frontier"):
         own, mapped = rows[name]["median_dist_to_95"], rows[f"{name}@rings6"]["median_dist_to_95"]
         assert own and mapped and rows[f"{name}@rings6"]["paired_over_own"] == pytest.approx(mapped / own)
     assert "frontier@rings6" in proc.stdout and "paired / own goals" in proc.stdout
+
+
+def test_the_oracle_reads_the_truth_through_the_odom_frame(env):
+    from runtime.mapping.mapio import FREE, OCCUPIED, UNKNOWN
+    obs, _ = env.reset(seed=6)
+    snap = env.snapshot
+    view = env._truth_unknown(snap)
+    assert view.shape == snap.tri.shape
+    iy, ix = snap.geometry.cell_of(*snap.robot_xy_m)
+    assert view[iy, ix] == FREE                                 # where the robot stands: free in both
+    assert np.all(snap.tri[view == UNKNOWN] != FREE)            # still to reveal: only cells the belief lacks
+    assert np.all(view[snap.tri == FREE] != UNKNOWN)
+    # the truth, moved into odom by the start pose, agrees with what the belief knows (its walls within a cell of
+    # range noise); read through the wrong transform every known-free cell falls outside the truth's free space
+    assert np.mean(view[snap.tri == FREE] == FREE) > 0.99
+    assert np.mean(view[snap.tri == OCCUPIED] == OCCUPIED) > 0.8
+    action = env.oracle_action()
+    assert action is not None and obs["mask"][action]
