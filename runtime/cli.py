@@ -327,6 +327,10 @@ def main(argv: list[str] | None = None) -> int:
     except CliError as exc:
         print(f"hexplore: error: {_one_line(exc)}", file=sys.stderr)
         return exc.code
+    except BrokenPipeError:          # the reader went away (`| head`): stop quietly, as Unix tools do
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())   # the interpreter's final flush must not fail again
+        return 141
     except (ConfigError, OSError) as exc:
         print(f"hexplore: error: {_one_line(exc)}", file=sys.stderr)
         return 1

@@ -101,3 +101,13 @@ def test_bad_folders_and_names_are_one_line_errors(cli, tmp_path):
     assert "not among the explorers" in assert_clean_error(cli("bench", "report", str(folders[0]), "--main", "rrt"))
     (folders[1] / "a" / "hybrid" / "summary.json").write_text("{not json")
     assert "unreadable summary" in assert_clean_error(cli("bench", "report", str(folders[1])))
+
+
+def test_a_reader_that_goes_away_is_not_an_error(tmp_path):
+    import subprocess
+    import sys
+    folders = _write(tmp_path / "runs")
+    cmd = f"{sys.executable} -m runtime.cli bench report {folders[0]} {folders[1]} | true"
+    proc = subprocess.run(["bash", "-c", cmd], capture_output=True, text=True, timeout=120,
+                          cwd=Path(__file__).resolve().parents[1])
+    assert "error" not in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
