@@ -111,3 +111,21 @@ def test_a_reader_that_goes_away_is_not_an_error(tmp_path):
     proc = subprocess.run(["bash", "-c", cmd], capture_output=True, text=True, timeout=120,
                           cwd=Path(__file__).resolve().parents[1])
     assert "error" not in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_two_models_of_one_explorer_are_two_explorers(tmp_path):
+    folders = _write(tmp_path / "runs")
+    other = tmp_path / "runs" / "s7_other_model"
+    (other / "a" / "hybrid").mkdir(parents=True)
+    (other / "sweep.json").write_text(json.dumps({"seed": 7, "target": 0.95}))
+    summary = json.loads((folders[0] / "a" / "hybrid" / "summary.json").read_text())
+    (folders[0] / "a" / "hybrid" / "summary.json").write_text(json.dumps({**summary, "model_sha256": "ab" * 32}))
+    (other / "a" / "hybrid" / "summary.json").write_text(
+        json.dumps({**summary, "distance_to_target_m": 45.0, "model_sha256": "cd" * 32}))
+    rows, target = load_runs([folders[0], other])
+    by = {(r["map"], r["explorer"]): r for r in rows}
+    assert by[("a", "hybrid@abababab")]["distance_to_target_m"] == 50.0
+    assert by[("a", "hybrid@cdcdcdcd")]["distance_to_target_m"] == 45.0
+    rep = report(rows, target, "hybrid@cdcdcdcd")
+    old = next(e for e in rep["explorers"] if e["explorer"] == "hybrid@abababab")
+    assert old["pairs"] == 1 and old["paired_ratio_main_over_it"] == pytest.approx(45.0 / 50.0)

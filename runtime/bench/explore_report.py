@@ -1,7 +1,8 @@
 """``hexplore bench report``: the figures the learned-policy issue compares, from finished ``bench explore`` folders.
 
-One folder is one sweep (one seed: ``OUT/sweep.json`` says which); give several to pool seeds. Runs are matched by
-(seed, map), so every ratio is paired: the main explorer's path to the target over the other's, on the same map
+One folder is one sweep (one seed: ``OUT/sweep.json`` says which); give several to pool seeds. An explorer run with
+two models (``--model``, two folders of one seed) is two explorers, ``NAME@<model sha256, 8 digits>``. Runs are
+matched by (seed, map), so every ratio is paired: the main explorer's path to the target over the other's, on the same map
 and seed, counted only where both reached it. Per explorer:
 
 - reached: runs at the target among those whose ``observable_fraction`` >= 0.97 (the others cannot reach it);
@@ -52,10 +53,23 @@ def load_runs(folders: list[Path]) -> tuple[list[dict], float]:
         raise CliError("no finished runs in " + ", ".join(map(str, folders)))
     if len(targets) > 1:
         raise CliError(f"the folders were run to different targets: {sorted(targets)}")
+    _name_models(rows)
     keys = [(r["seed"], r["map"], r["explorer"]) for r in rows]
     if len(set(keys)) != len(keys):
         raise CliError("a (seed, map, explorer) run appears twice: give each seed's folder once")
     return rows, targets.pop()
+
+
+def _name_models(rows: list[dict]) -> None:
+    """An explorer run with two models (two folders of one seed, ``--model`` told apart by ``model_sha256``)
+    becomes one explorer per model, ``NAME@<first 8 hex digits>``, so two models are compared like two
+    explorers."""
+    models: dict[str, set] = {}
+    for r in rows:
+        models.setdefault(r["explorer"], set()).add(r.get("model_sha256"))
+    for r in rows:
+        if len(models[r["explorer"]]) > 1:
+            r["explorer"] = f"{r['explorer']}@{(r.get('model_sha256') or 'none')[:8]}"
 
 
 def explored_area_m2(run_dir: str) -> float | None:
