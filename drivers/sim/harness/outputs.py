@@ -146,7 +146,7 @@ def draw_coverage_curves(curves: dict[str, list[tuple[float, float]]], path: Pat
         if len(pts) > 1:
             arr = np.array([to_px(d, c) for d, c in pts], np.int32).reshape(-1, 1, 2)
             cv2.polylines(img, [arr], False, colour, 1, cv2.LINE_AA)
-        if len(curves) <= 16:
-            cv2.putText(img, label, (w - margin - 260, margin + 16 * k + 10), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                        colour, 1)
+        if len(curves) <= 16:          # bottom right: coverage curves rise to the top there, never stay low
+            y = h - margin - 16 * (len(curves) - k) + 4
+            cv2.putText(img, label, (w - margin - 260, y), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1)
     cv2.imwrite(str(path), img)
