@@ -4,8 +4,9 @@ On the validation maps, from the same seeded starts as the trainer's evaluation 
 ``eval_log.csv``), each expert explorer drives the env twice: to its own goals (``env.step_goal``) and through the
 layout, its goal mapped to the nearest valid action (``env.expert_action``, what the demonstrations record).
 Uniform random valid actions give the floor; ``oracle@layout`` (``env.oracle_action``, a teacher that reads the
-truth) shows what the window allows a policy that knew the building. A layout whose mapped experts lose to their own goals caps what a
-policy choosing among its actions can reach; the paired ratio (mapped / own, same map and start) says by how much.
+truth) shows what the window allows a policy that knew the building. A layout whose mapped experts lose to their
+own goals caps what a policy choosing among its actions can reach; the paired ratio (mapped / own, same map and
+start) says by how much.
 
 ``map_starts`` starts every episode at the map's own start pose instead (as ``bench explore`` does), and
 ``closed_loop`` (a ``bench explore`` folder of the same maps) pairs each expert's own-goal paths with its
@@ -31,6 +32,7 @@ def run_policy(env: ExploreEnv, maps: list[Path], seed: int, policy: str, sessio
     """{map stem: path to 95 % or None} for one policy: ``EXPERT`` (own goals), ``EXPERT@layout``, ``random``, or
     ``model`` (``session``, a ``PolicySession``: its best-Q valid action, the GRU state carried through the run)."""
     rng = np.random.default_rng(0)
+    name, _, mapped = policy.partition("@")
     out = {}
     for i, path in enumerate(maps):
         obs, info = env.reset(seed=seed * 7919 + i, options={"map": path})     # the trainer's evaluation starts
@@ -38,7 +40,6 @@ def run_policy(env: ExploreEnv, maps: list[Path], seed: int, policy: str, sessio
         if session is not None:
             session.reset()
         while not done:
-            name, _, mapped = policy.partition("@")
             goal = action = None
             if policy == "model":
                 q, _ = session.run(obs["frame"][0])

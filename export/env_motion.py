@@ -13,7 +13,7 @@ import numpy as np
 from runtime.frames import Transform2D
 from runtime.messages import Pose2D
 from runtime.planning.failures import PlanningFailure
-from runtime.policy.validity import info_gain_on
+from runtime.policy.validity import info_gain_on, keep_level_m2
 
 from .env_geometry import body_hits, densify
 
@@ -44,7 +44,7 @@ class EnvMotion:
             return None
         goal = np.asarray(goal_odom, np.float64).reshape(1, 2)
         gain = float(info_gain_on(self._ep.snapshot.tri, self._ep.snapshot.geometry, goal, self.policy)[0])
-        return goal, min(self.policy.min_info_gain_m2, 0.5 * gain)
+        return goal, keep_level_m2(gain, self.policy)
 
     def _explored(self, keep: tuple[np.ndarray, float] | None) -> bool:
         """Whether the goal's information gain on the live grid has fallen below its keep level."""

@@ -41,7 +41,7 @@ def _write(root: Path) -> list[Path]:
                        "observable_fraction": obs, "distance_to_target_m": d95, "decision_ms_p50": p99 / 2,
                        "decision_ms_p99": p99, "collisions": 1 if (seed, name, explorer) == (8, "b", "frontier")
                        else 0, "dqn_goals": dqn if explorer == "hybrid" else 0, "rescues": rescues,
-                       "termination": "no_frontier"}
+                       "termination": "no_frontier", "false_free_fraction": 0.0}
             (run / "summary.json").write_text(json.dumps(summary))
             (run / "coverage_curve.json").write_text(json.dumps([[0.0, 0.1], [d95 or 100.0, summary["coverage"]]]))
             img = np.zeros((30, 30), np.uint8)

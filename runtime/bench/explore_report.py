@@ -21,12 +21,14 @@ import json
 import math
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from runtime.cli import CliError
+from runtime.mapping.mapio import FREE, MapFileError, load_map
 
 from drivers.sim.harness.outputs import draw_coverage_curves
+
+from .explore_sweep import aggregate
 
 OBSERVABLE_MIN = 0.97
 
@@ -73,20 +75,12 @@ def _name_models(rows: list[dict]) -> None:
 
 
 def explored_area_m2(run_dir: str) -> float | None:
-    """Free area of the run's final runtime map (``map_runtime.png``, free = white): the map's size as explored."""
-    img = cv2.imread(str(Path(run_dir) / "map_runtime.png"), cv2.IMREAD_GRAYSCALE)
+    """Free area of the run's final runtime map (``map.yaml`` + ``map_runtime.png``): the map's size as explored."""
     try:
-        res = float(_yaml_value(Path(run_dir) / "map.yaml", "resolution"))
-    except (OSError, ValueError):
+        grid = load_map(Path(run_dir) / "map.yaml")
+    except MapFileError:
         return None
-    return None if img is None else float(np.count_nonzero(img >= 250)) * res * res
-
-
-def _yaml_value(path: Path, key: str) -> str:
-    for line in path.read_text().splitlines():
-        if line.startswith(key + ":"):
-            return line.split(":", 1)[1].strip()
-    raise ValueError(f"{path}: no {key}")
+    return float(np.count_nonzero(grid.tri == FREE)) * grid.resolution_m ** 2
 
 
 def report(rows: list[dict], target: float, main: str) -> dict:
@@ -99,7 +93,7 @@ def report(rows: list[dict], target: float, main: str) -> dict:
     out = {"target": target, "main": main, "seeds": sorted({r["seed"] for r in rows}), "explorers": []}
     for name in explorers:
         mine = [r for r in rows if r["explorer"] == name]
-        out["explorers"].append(_one_explorer(name, mine, by_key, main, small, large))
+        out["explorers"].append(_one_explorer(name, mine, by_key, main, small, large, target))
     return out
 
 
@@ -107,34 +101,30 @@ def _reached(r: dict | None) -> bool:
     return r is not None and r["distance_to_target_m"] is not None and r["observable_fraction"] >= OBSERVABLE_MIN
 
 
-def _one_explorer(name: str, mine: list[dict], by_key: dict, main: str, small: set, large: set) -> dict:
+def _one_explorer(name: str, mine: list[dict], by_key: dict, main: str, small: set, large: set,
+                  target: float) -> dict:
+    """The sweep's own per-explorer figures (``aggregate``) plus the paired ratios, the misses and the decision
+    p99 on the small and large maps."""
+    base = aggregate(mine, target, OBSERVABLE_MIN)[0]
     fair = [r for r in mine if r["observable_fraction"] >= OBSERVABLE_MIN]
-    reached = [r for r in fair if _reached(r)]
     ratios = []
-    for r in reached:
+    for r in fair:
         m = by_key.get((r["seed"], r["map"], main))
-        if name != main and _reached(m):
+        if name != main and _reached(r) and _reached(m):
             ratios.append(m["distance_to_target_m"] / max(r["distance_to_target_m"], 1e-9))
-    p50 = [r["decision_ms_p50"] for r in mine if r.get("decision_ms_p50") is not None]
-    p99 = [r["decision_ms_p99"] for r in mine if r.get("decision_ms_p99") is not None]
     def p99_of(keys: set) -> float | None:
         v = [r["decision_ms_p99"] for r in mine if (r["seed"], r["map"]) in keys and r.get("decision_ms_p99")]
         return float(np.median(v)) if v else None
-    dqn = sum(int(r.get("dqn_goals") or 0) for r in mine)
-    rescue = sum(int(r.get("rescues") or 0) for r in mine)
-    ends: dict[str, int] = {}
-    for r in mine:
-        ends[r["termination"]] = ends.get(r["termination"], 0) + 1
-    missed = sorted(f"{r['map']}@{r['seed']}" for r in fair if not _reached(r))
     return {
-        "explorer": name, "runs": len(mine), "observable_ok": len(fair), "reached": len(reached), "missed": missed,
-        "median_distance_to_target_m": _median([r["distance_to_target_m"] for r in reached]),
+        "explorer": name, "runs": base["runs"], "observable_ok": base["observable_ok"], "reached": base["reached"],
+        "missed": sorted(f"{r['map']}@{r['seed']}" for r in fair if not _reached(r)),
+        "median_distance_to_target_m": base["median_distance_to_target_m"],
         "paired_ratio_main_over_it": _median(ratios), "pairs": len(ratios),
         "main_shorter_share": (sum(x < 1.0 for x in ratios) / len(ratios)) if ratios else None,
-        "decision_ms_p50": _median(p50), "decision_ms_p99": _median(p99),
+        "decision_ms_p50": base["median_decision_ms_p50"], "decision_ms_p99": base["median_decision_ms_p99"],
         "decision_ms_p99_small_maps": p99_of(small), "decision_ms_p99_large_maps": p99_of(large),
-        "collisions": int(sum(r["collisions"] for r in mine)),
-        "dqn_goal_share": dqn / (dqn + rescue) if dqn else None, "terminations": ends,
+        "collisions": base["collisions"], "dqn_goal_share": base["dqn_goal_share"],
+        "median_coverage": base["median_coverage"], "terminations": base["terminations"],
     }
 
 

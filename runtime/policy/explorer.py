@@ -49,7 +49,7 @@ from .actions import action_table
 from .model_meta import ModelRefused
 from .observation import ObservationBuilder, ObservationSpec
 from .session import DEFAULT_MODEL, UNTRAINED_MODEL, PolicySession, model_file
-from .validity import LOW_GAIN, Validity, action_validity, info_gain
+from .validity import LOW_GAIN, Validity, action_validity, info_gain, keep_level_m2
 
 DQN, RESCUE = "dqn", "rescue"
 
@@ -224,7 +224,7 @@ class PolicyExplorer:
         self._current = goal
         self._failed_last = False
         gain = float(info_gain(snapshot, np.array([[goal.x_m, goal.y_m]]), self.policy)[0])
-        self._keep_gain = min(self.policy.min_info_gain_m2, 0.5 * gain)
+        self._keep_gain = keep_level_m2(gain, self.policy)
         view["extra"]["source"] = goal.source
         self.last = Considered(status=status, **view)
         if goal.source == DQN:

@@ -127,6 +127,12 @@ def info_gain(snapshot: MapSnapshot, goals_xy_m: np.ndarray, config: PolicyConfi
     return info_gain_on(snapshot.tri, snapshot.geometry, goals_xy_m, config)
 
 
+def keep_level_m2(gain_when_chosen_m2: float, config: PolicyConfig) -> float:
+    """The information gain below which a chosen goal counts as explored (the hybrid drops it, the training env
+    ends the move): min(min_info_gain_m2, half its gain when chosen)."""
+    return min(config.min_info_gain_m2, 0.5 * gain_when_chosen_m2)
+
+
 def info_gain_on(tri: np.ndarray, geo, goals_xy_m: np.ndarray, config: PolicyConfig) -> np.ndarray:
     """``info_gain`` on a bare tri-state grid and its geometry (the training env's map between snapshots)."""
     iy, ix = geo.cells_of(np.asarray(goals_xy_m, np.float64).reshape(-1, 2))
