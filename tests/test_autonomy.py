@@ -221,7 +221,7 @@ def test_start_overlapping_the_map_in_the_lethal_band_recovers_and_keeps_the_goa
     pad = -0.04                                               # the ladder level this pose clears (1 cm steps)
     explorer = ScriptedExplorer([(3.0, 2.0)])
     # the lethal band of inscribed + margin (0.31 m; passable_width_m = 0): with the default 0.66 m passable
-    # width the planner's lethal radius is 0.295 m and this start is outside it
+    # width the planner's lethal radius is 0.285 m and this start is outside it
     aut, poses = run(tri, start, explorer, 30.0, robot=RobotGeometry(passable_width_m=0.0))
     assert explorer.reports == [((3.0, 2.0), "reached")]
     assert aut.recoveries >= 1 and aut.outcomes == {"reached": 1}

@@ -99,6 +99,25 @@ def test_a_point_the_path_backs_off_to_is_approached_though_the_robot_is_past_it
     assert step.phase == APPROACH and np.allclose(step.path.xy_m[-1], entry_point[:2])
 
 
+def test_at_a_turn_point_the_robot_turns_onto_the_merge_point_from_where_it_stands():
+    """A turn lead's point counts as reached within turn_reach_m (10 cm): from 10 cm above it the planned -10 deg
+    would meet the axis at the door's face (corner door 0.70 m / 2.5 cm: 6 cm off the axis there, 5 recoveries),
+    so the turn heads for the merge point itself."""
+    turn, merge = (2.78, 0.60), (3.35, 0.50)
+    entry_point = (*turn, math.atan2(merge[1] - turn[1], merge[0] - turn[0]))
+    xy = np.array([[2.2, 2.2], turn, merge, [4.5, 0.5]])
+    path = Path(stamp_s=0.0, xy_m=xy, extra={"entries": (entry_point,), "turns": ((*turn, *merge),)})
+    robot = Pose2D(1.0, 2.778, 0.695, -1.5)                                       # 9.5 cm above the point
+    step = DoorEntry().step(path, robot, now=1.0)
+    assert step.phase == ALIGN
+    expected = math.atan2(merge[1] - robot.y_m, merge[0] - robot.x_m)
+    assert step.turn_to_yaw_rad == pytest.approx(expected) and expected < entry_point[2] - math.radians(5)
+    plain = Path(stamp_s=0.0, xy_m=xy, extra={"entries": (entry_point,)})       # not a turn lead: the entry's own
+    near = Pose2D(1.0, 2.79, 0.61, -1.5)                                          # within reach_m
+    step = DoorEntry().step(plain, near, now=1.0)
+    assert step.phase == ALIGN and step.turn_to_yaw_rad == pytest.approx(entry_point[2], abs=1e-9)
+
+
 def test_an_entry_that_takes_too_long_is_given_up():
     entry = DoorEntry(EntryConfig(max_s=5.0))
     assert entry.step(side_door_path(), Pose2D(0.0, 2.0, 0.0, 0.0), now=0.0).phase == APPROACH

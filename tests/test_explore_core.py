@@ -38,7 +38,7 @@ def test_adapter_moves_a_goal_out_of_a_wall_to_the_nearest_safe_cell():
     assert goal is not None
     iy, ix = snap.geometry.cell_of(*goal)
     assert not snap.lethal[iy, ix] and np.isfinite(snap.reach_m[iy, ix])
-    # nearest: the lethal band (the planner's lethal radius, 0.295 m with the 0.66 m passable width, measured from
+    # nearest: the lethal band (the planner's lethal radius, 0.285 m with the 0.66 m passable width, measured from
     # the wall's outer cell centres, 0.075 m off its middle) runs either side of the 0.2 m wall, so the snap lands
     # on the first cell centre past it
     lethal_m = InflationRadii.of(RobotGeometry(), MappingConfig().inflation_margin_m, 0.0, 0.05).lethal_m

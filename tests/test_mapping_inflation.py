@@ -105,14 +105,14 @@ def test_snapshot_from_tri_fills_every_field():
     assert np.isinf(snap.reach_m[:, 41:]).all()
     assert np.isfinite(snap.reach_m[30, 10])
     assert math.isinf(snap.reach_m[30, 40 - 5])    # lethal, 5 cells (0.25 m) from the wall
-    assert np.isfinite(snap.reach_m[30, 40 - 6])   # 0.30 m: open (lethal is 0.295 m, from passable_width_m)
+    assert np.isfinite(snap.reach_m[30, 40 - 6])   # 0.30 m: open (lethal is 0.285 m, from passable_width_m)
 
 
 def test_the_lethal_radius_keeps_the_passable_width_open():
-    # passable_width_m 0.66 on 5 cm cells: lethal 0.33 - 0.035 m, below inscribed + margin (0.31 m); 0 = the old rule
+    # passable_width_m 0.66 on 5 cm cells: lethal 0.33 - 0.045 m, below inscribed + margin (0.31 m); 0 = the old rule
     from runtime.mapping.inflation import InflationRadii, passable_lethal_m
-    assert passable_lethal_m(0.66, 0.05) == pytest.approx(0.33 - 0.05 * math.sqrt(0.5))
-    assert InflationRadii.of(RobotGeometry(), 0.02, 0.0, 0.05).lethal_m == pytest.approx(0.2946, abs=1e-4)
+    assert passable_lethal_m(0.66, 0.05) == pytest.approx(0.33 - 0.9 * 0.05)
+    assert InflationRadii.of(RobotGeometry(), 0.02, 0.0, 0.05).lethal_m == pytest.approx(0.285)
     assert InflationRadii.of(RobotGeometry(passable_width_m=0.0), 0.02, 0.0, 0.05).lethal_m == pytest.approx(0.31)
     assert InflationRadii.of(RobotGeometry(passable_width_m=0.9), 0.02, 0.0, 0.05).lethal_m == pytest.approx(0.31)
     assert InflationRadii.of(RobotGeometry(), 0.02).lethal_m == pytest.approx(0.31)   # no grid given: the old rule

@@ -1,7 +1,7 @@
 """Openings narrower than the body plus twice the footprint padding (0.58 + 2 x 0.02 m) are refused quickly and
 cleanly (control/passage.py and Autonomy._gap_refused).
 
-Before the check, such a door looked open to the planner (its lethal radius is 0.295 m, from
+Before the check, such a door looked open to the planner (its lethal radius was 0.295 m, from
 ``passable_width_m`` = 0.66 m) while DWA never let the robot in: the robot stalled at the jamb through its
 recoveries and the progress timeout, goal after goal, until the budget. Closed loop, lock-step, sensor noise on.
 """
@@ -57,6 +57,23 @@ def test_a_path_that_backs_off_to_a_turn_point_is_checked_from_there_too():
     turn = (1.3, 2.6)
     path = np.array([robot, turn, [1.6, 2.5], [4.0, 2.5]])
     assert check_path(snap, path, *robot, RADIUS_M) is None
+    barrier = check_path(snap, path, *robot, RADIUS_M, also_from=(turn,))
+    assert barrier is not None and 2.3 < barrier.x_m < 2.7
+
+
+def test_from_a_turn_point_farther_back_the_band_runs_on_past_the_robot():
+    """A corner door's turn point lies 1.6-1.9 m before the door: from there ``ahead_m`` (1.5 m) stopped short of
+    it, and a 0.60 m door was tried for 76 s. The band from a turn point runs to ``near_m`` past the robot."""
+    from runtime.control.passage import check_path
+    tri = np.full((100, 100), FREE, np.uint8)
+    tri[:, 50:53] = OCCUPIED
+    tri[45:55, 50:53] = FREE                                  # the 0.50 m door at x = 2.5
+    robot = (2.0, 2.7)
+    snap = snapshot_from_tri(tri, GridGeometry(0.05, 0.0, 0.0, 100, 100), robot, 0.0)
+    turn = (0.6, 2.6)                                         # 1.9 m of path from the turn point to the door
+    path = np.array([robot, turn, [1.0, 2.5], [4.0, 2.5]])
+    from_turn = np.hypot(*(path[2] - path[1])) + (2.5 - path[2][0])
+    assert from_turn > PassageConfig().ahead_m + 0.3                   # the door lies past ahead_m from the turn
     barrier = check_path(snap, path, *robot, RADIUS_M, also_from=(turn,))
     assert barrier is not None and 2.3 < barrier.x_m < 2.7
 

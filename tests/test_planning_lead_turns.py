@@ -1,6 +1,6 @@
 """The lead-ins at doors the robot cannot turn in (planning/lead_in.py): the turn lead beside a corner door's axis,
-kept from one plan to the next, and a straight tight run moved onto its opening's centre line. Both are off by
-default (``PlannerConfig.turn_leads``, ``centre_runs``; lead_in.py says why): here they are on."""
+kept from one plan to the next (``PlannerConfig.turn_leads``, on by default since the door sweep of 2026-12-25), and
+a straight tight run moved onto its opening's centre line (``centre_runs``, off: lead_in.py says why)."""
 from __future__ import annotations
 
 import math
@@ -93,8 +93,10 @@ def test_a_previous_turn_lead_is_kept_while_it_still_serves_and_dropped_when_it_
     assert all(abs(t[0] - moved[0]) + abs(t[1] - moved[1]) > 0.1 for t in blocked.extra["turns"])
 
 
-def test_off_by_default_a_corner_door_gets_the_long_straight_lead_in_and_no_entry():
+def test_on_by_default_and_off_a_corner_door_gets_the_long_straight_lead_in_and_no_entry():
     snap = _corner_door_scene()
-    path = plan(snap, (1.0, 3.0), (3.2, 0.85))
+    assert PlannerConfig().turn_leads and not PlannerConfig().centre_runs
+    assert plan(snap, (1.0, 3.0), (3.2, 0.85)).extra["turns"]
+    path = plan(snap, (1.0, 3.0), (3.2, 0.85), PlannerConfig(turn_leads=False))
     assert _straight_before(path.xy_m, 2.0, 0.85, tol=0.03) >= 0.95
     assert path.extra["entries"] == () and path.extra["turns"] == ()

@@ -122,6 +122,8 @@ class DoorEntry:
         if self._phase == APPROACH and self._arrived(pose, math.hypot(pose.x_m - x, pose.y_m - y), now, reach):
             self._phase = ALIGN
         if self._phase == ALIGN:
+            if turn:
+                yaw = _toward_merge(path, entry, pose, yaw)
             if abs(wrap_angle(pose.yaw_rad - yaw)) <= c.align_rad or \
                     math.hypot(pose.x_m - x, pose.y_m - y) > c.leave_m:
                 self._finish()
@@ -271,6 +273,17 @@ def _distance_to(path: Path, e) -> float:
 def _is_turn_point(path: Path, e) -> bool:
     """Whether the entry is one of the path's turn leads' points (``Path.extra["turns"]``)."""
     return any(math.hypot(t[0] - e[0], t[1] - e[1]) < 0.02 for t in (path.extra or {}).get("turns", ()))
+
+
+def _toward_merge(path: Path, e, pose: Pose2D, yaw: float) -> float:
+    """The heading from the robot onto a turn lead's merge point (``Path.extra["turns"]``: turn x, y, merge x, y).
+    Why not the turn's own heading: the robot turns anywhere within ``turn_reach_m`` of the point, and 10 cm beside
+    it the planned 10 degrees would meet the axis at the door's face, not 0.5 m before it (corner door 0.70 m,
+    2.5 cm: it arrived 6 cm off the axis and stalled through 5 recoveries)."""
+    for tx, ty, mx, my in (path.extra or {}).get("turns", ()):
+        if math.hypot(tx - e[0], ty - e[1]) < 0.02 and math.hypot(mx - pose.x_m, my - pose.y_m) > 0.2:
+            return math.atan2(my - pose.y_m, mx - pose.x_m)
+    return yaw
 
 
 def _ahead_on_path(path: Path, e, pose: Pose2D) -> float:

@@ -20,6 +20,7 @@ Nothing here reads a clock; the confirmation count and the memory of refused bar
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -147,11 +148,15 @@ def check_path(snapshot: MapSnapshot, path_xy_m: np.ndarray, x_m: float, y_m: fl
     row while the robot turned below the door). ``also_from``: points of the path the band also starts from
     (turn leads' turn points, ``Path.extra["turns"]``): such a path backs off from near the door to its turn
     point first (planning/lead_in.py), so the door lay beyond ``ahead_m`` of the robot along it, and a 0.60 m
-    corner door, seen from 0.3 m, was tried through 6 recoveries and 82 s instead of refused in 6."""
-    reach = config.ahead_m + radius_m + config.slack_m + 2 * snapshot.geometry.resolution_m
+    corner door, seen from 0.3 m, was tried through 6 recoveries and 82 s instead of refused in 6. From a turn point
+    the band runs on to ``near_m`` past the robot's own distance from it (the door lies 1.6-1.9 m beyond a corner
+    door's turn point, past ``ahead_m``: the 0.60 m door was tried for 76 s)."""
     for sx, sy in ((x_m, y_m), *also_from):
+        ahead_m = max(config.ahead_m, math.hypot(sx - x_m, sy - y_m) + config.near_m)
+        mine = config if ahead_m == config.ahead_m else dataclasses.replace(config, ahead_m=ahead_m)
+        reach = ahead_m + radius_m + config.slack_m + 2 * snapshot.geometry.resolution_m
         window = ObstacleWindow.around(snapshot, sx, sy, reach, unknown_is_obstacle).unexplained_as_centres()
-        barrier = find_barrier(window, path_xy_m, sx, sy, radius_m, config, stop_short_m)
+        barrier = find_barrier(window, path_xy_m, sx, sy, radius_m, mine, stop_short_m)
         if barrier is not None and math.hypot(barrier.x_m - x_m, barrier.y_m - y_m) <= config.near_m:
             return barrier
     return None

@@ -6,7 +6,8 @@ Distances are centre-to-centre from a cell to the nearest OCCUPIED cell (costmap
 - ``lethal``: distance <= inscribed radius + ``inflation_margin_m`` (0.29 + 0.02 m for the Scout-Mini); with
   ``unknown_is_lethal`` also every UNKNOWN cell.
 - ``cost``: 254 lethal; 255 unknown (not lethal by an obstacle); otherwise a linear ramp from 252 just outside
-  the lethal radius down to 0 at the circumscribed radius (0.42 m) and 0 beyond.
+  ``InflationRadii.ramp_from_m`` (the lethal radius, or with a passable width the old one, 0.295 m: the cells
+  between, the pinch band, cost 252) down to 0 at the circumscribed radius (0.42 m) and 0 beyond.
 - ``passable``: FREE and not lethal: the cells reachability expands over.
 
 Kept incrementally per scan (``PlanningLayers.apply_changes``, numba), because a scan changes only a few hundred
@@ -45,16 +46,30 @@ class InflationRadii:
     ramp_m: float       # cost falls to 0 here (circumscribed radius)
     slack_m: float = 0.0    # added to every centre-to-centre distance first: 0 measures from the cell's centre,
                             # half a cell from its far side (``MappingConfig.lethal_from``)
+    ramp_from_m: float | None = None    # the ramp falls from its top (252) here; None = at ``lethal_m``. Between
+                                        # the two (the pinch band) cells pass at the top cost (``of``)
 
     @classmethod
     def of(cls, robot: RobotGeometry, margin_m: float, slack_m: float = 0.0,
            resolution_m: float | None = None) -> "InflationRadii":
         """Lethal at inscribed + margin, or less where ``robot.passable_width_m`` needs it (``passable_lethal_m``,
-        given the grid's ``resolution_m``)."""
+        given the grid's ``resolution_m``).
+
+        The ramp keeps falling from half the passable width less half a cell diagonal (the lethal radius before the
+        lattice's pinch was measured), so every cell outside that radius costs what it did: A* hugs no wall and cuts
+        no corner closer than before. The cells between it and the lethal radius (the pinch band) cost the ramp's
+        top: a path crosses them only where nothing else gets through, as in a door at 18-33 degrees to the grid.
+        (With the ramp from the lower radius, paths turned around a corner door's jamb 1 cm tighter and the robot,
+        beside the wall, could not follow: 154 -> 199 recoveries over the sweep's 64 corner doors >= 0.66 m.)"""
         lethal = robot.inscribed_radius_m + margin_m
+        ramp_from = None
         if resolution_m is not None and robot.passable_width_m > 0:
-            lethal = min(lethal, passable_lethal_m(robot.passable_width_m, resolution_m) - slack_m)
-        return cls(lethal_m=lethal, ramp_m=max(robot.circumscribed_radius_m, lethal), slack_m=slack_m)
+            pinch = passable_lethal_m(robot.passable_width_m, resolution_m) - slack_m
+            if pinch < lethal:
+                ramp_from = min(lethal, 0.5 * robot.passable_width_m - resolution_m * math.sqrt(0.5) - slack_m)
+                lethal = pinch
+        return cls(lethal_m=lethal, ramp_m=max(robot.circumscribed_radius_m, lethal), slack_m=slack_m,
+                   ramp_from_m=ramp_from)
 
     def pad_cells(self, resolution_m: float) -> int:
         """How far (cells) a changed cell's influence on lethal/cost reaches."""
@@ -62,16 +77,22 @@ class InflationRadii:
 
 
 def passable_lethal_m(passable_width_m: float, resolution_m: float) -> float:
-    """The largest lethal radius (centre to an occupied cell's centre) that keeps every opening
-    ``passable_width_m`` wide open on a grid of ``resolution_m``, at any angle and offset to the grid.
+    """The lethal radius (centre to an occupied cell's centre) that keeps every opening ``passable_width_m`` wide
+    open to the planner on a grid of ``resolution_m``, at 0-33 degrees to the grid and any sub-cell offset, even
+    where every cell holding any of the wall is occupied (the strictest marking); 0.5 * width - 0.9 * resolution.
 
-    Why less than half the width: an occupied cell's centre can lie up to half a cell diagonal in front of the face
-    the returns put it for (a wall rotated against the grid, a return marked near a cell's front corner), and the
-    squeeze rule (reachability.py) lets the path through where lethal discs meet at a cell corner. With 0.66 m on
-    5 cm cells this is 0.33 - 0.035 = 0.295 m, below the 0.31 m of inscribed + margin: openings down to about
-    0.60 m then look open to the planner, and the controller's exact footprint test (on the returns themselves)
-    is the judge of the last centimetres; the autonomy fails such a goal quickly (autonomy.py)."""
-    return 0.5 * passable_width_m - resolution_m * math.sqrt(0.5)
+    Why 0.9 cells off half the width: an occupied cell's centre can lie up to half a cell diagonal in front of the
+    face it stands for, and the path's cells are a lattice that crosses a door at an angle. Measured on a straight
+    wall with a 0.66 m door on 5 cm cells (tests/test_planning_passable_doors.py): the best 8-connected path's
+    cells lie 0.30 m from the occupied centres at 0-15 degrees, 0.2915 m at 18-33 and 0.2828 m at 36-45. The old
+    radius, half a cell diagonal off (0.2946 m), closed such doors from 18 degrees on (a 0.66 m side door at 27
+    degrees was given up in 5 s); 0.285 m opens them up to 33 degrees. At 36-45 degrees a lidar's marking is
+    kinder than the strictest (the door sweep passes them). Going lower (0.282 m, below 0.2828) would open
+    0.56-0.58 m doors at 45 degrees; 0.285 m opens no opening narrower than 0.62 m that 0.2946 m kept closed
+    (same test). Openings down to about 0.58 m at 0-10 degrees look open to the planner either way: the controller's
+    exact footprint test (on the returns themselves) is the judge of the last centimetres, and the autonomy fails
+    such a goal quickly (autonomy.py, control/passage.py)."""
+    return 0.5 * passable_width_m - 0.9 * resolution_m
 
 
 def obstacle_distance_m(tri: np.ndarray, resolution_m: float) -> np.ndarray:
@@ -180,7 +201,8 @@ class PlanningLayers:
         self._far = int(math.floor((radii.ramp_m / resolution_m) ** 2)) + 1
         d = np.sqrt(np.arange(self._far + 1, dtype=np.float64)) * resolution_m + radii.slack_m
         self._lethal_lut = d <= radii.lethal_m
-        span = max(radii.ramp_m - radii.lethal_m, 1e-9)
+        ramp_from = radii.lethal_m if radii.ramp_from_m is None else radii.ramp_from_m
+        span = max(radii.ramp_m - ramp_from, 1e-9)
         ramp = np.rint(np.clip((radii.ramp_m - d) * (MAX_RAMP_COST / span), 0, MAX_RAMP_COST)).astype(np.uint8)
         ramp[self._far] = 0
         self._ramp_lut = ramp

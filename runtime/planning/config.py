@@ -31,10 +31,11 @@ class PlannerConfig:
     start_escape_radius_m: float = 0.0  # a start inside lethal cells may step to the nearest free cell this close
     lead_in_m: float = 0.5              # the path meets a tight opening's axis this far before it and leaves it as
                                         # far beyond (lead_in.py); 0 = off
-    turn_leads: bool = False            # where the robot can turn nowhere on a door's axis (a corner door), the lead-in
+    turn_leads: bool = True             # where the robot can turn nowhere on a door's axis (a corner door), the lead-in
                                         # is a turn point beside the axis merging onto it (lead_in.py); false: the
-                                        # longest straight run. Off: see lead_in.py's docstring for what it did
-    centre_runs: bool = False           # a straight tight run is moved onto its opening's centre line (lead_in.py)
+                                        # longest straight run
+    centre_runs: bool = False           # a straight tight run is moved onto its opening's centre line (lead_in.py;
+                                        # experimental, off: see there for what it did)
 
     def __post_init__(self) -> None:
         if self.cost_weight < 0:

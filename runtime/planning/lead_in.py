@@ -25,7 +25,7 @@ wall that runs on along its axis, as a jamb flush with a room's side wall: 0.35 
 the robot can turn in place nowhere), the lead is the longest clear one up to ``LONG_LEAD`` times ``lead_m``, no
 costlier: a straight run for DWA to line up on.
 
-Two experimental options, off by default (``PlannerConfig.turn_leads``, ``centre_runs``). With ``turn_leads`` the
+Two options (``PlannerConfig.turn_leads``, on; ``centre_runs``, off). With ``turn_leads`` the
 lead-in there is a turn instead: a point beside the axis where the robot can turn (cost 0, a cell beyond the
 first such), from which the path meets the axis at 10-20 degrees at least ``lead_m`` before the door
 (``_turn_lead``; the path backs off to it when the robot is nearer the door, and a later plan keeps it,
@@ -33,17 +33,17 @@ first such), from which the path meets the axis at 10-20 degrees at least ``lead
 brought in diagonally could not straighten between the jambs. With ``centre_runs`` a straight tight run is moved
 onto the opening's centre line first (``_centre_run``: the middle between the lethal cells either side): the
 search's cells wander across a door's few free cells, 4.5 cm off a corner door's middle, and the leads placed from
-them inherit that. Both on, in their first form (without ``_kept_turn``, ``_from_start``, the entry's
-``turn_reach_m`` and the passage check from the turn point), the scan2d door sweep (264 scenes, 2026-12-25)
-passed 185 of the 192 doors >= 0.66 m (180 off), with 82 recoveries (172 off), the corner door at
-0.66/0.66/0.68/0.66 m for 0/10/27/45 degrees (0.68/0.72/0.70/0.68 off); but the centre line made a two-rooms
-0.66 m door at 27 degrees, open to the planner only by the timing of a map update (its pinch, see
-mapping/inflation.py), miss that timing, a 0.70 m corner door at 27 degrees took 2 recoveries where it took none,
-and a 0.60 m corner door went unrefused for 120 s. The additions fixed that refusal (18 s) but, on the 43 corner
-scenes at 0 and 10 degrees, cost recoveries: 64 (first form 23, off 67) for 29 of 31 doors >= 0.66 m passed (30,
-27). They stay off until both are had at once. Each tight run's entry (``lead_ins_and_entries``: that point, or the
-point ``lead_m`` out on the axis where the path is on it already, and the axis; a turn's point and its heading onto
-the axis) is where the controller stops and turns before it drives in (control/entry.py) -- only where that point
+them inherit that. Measured on the scan2d door sweep (264 scenes, 2026-12-25): with the planner's pinch band
+(mapping/inflation.py), the entry's heading onto the merge point (control/entry.py) and the passage check run on
+past a turn point (control/passage.py), ``turn_leads`` alone passes 191 of the 192 doors >= 0.66 m with 115
+recoveries, the corner door at 0.66/0.66/0.68/0.66 m for 0/10/27/45 degrees (flags off: 181, 222 recoveries; before
+the pinch band: 180, 172, corner 0.68/0.72/0.70/0.68); both on, 190 with 101 recoveries, but ``centre_runs`` made a
+0.66 m side door at 10 degrees / 2.5 cm (a CI scene) take 99.5 s and 11 recoveries instead of 17.5 s and none:
+it stays off. Still open with ``turn_leads``: plans with and without the turn point can alternate while the robot
+stands on the axis already (a 0.70 m corner door at 45 degrees / 2.5 cm: one recovery before the door).
+
+Each tight run's entry (``lead_ins_and_entries``: that point, or the point ``lead_m`` out on the axis where the path
+is on it already, and the axis; a turn's point and its heading onto the axis) is where the controller stops and turns before it drives in (control/entry.py) -- only where that point
 has cost 0: elsewhere the turn is blocked and the stop was a stall.
 """
 from __future__ import annotations
