@@ -35,9 +35,10 @@ onto the opening's centre line first (``_centre_run``: the middle between the le
 search's cells wander across a door's few free cells, 4.5 cm off a corner door's middle, and the leads placed from
 them inherit that. Measured on the scan2d door sweep (264 scenes, 2026-12-25): with the planner's pinch band
 (mapping/inflation.py), the entry's heading onto the merge point (control/entry.py) and the passage check run on
-past a turn point (control/passage.py), ``turn_leads`` alone passes 191 of the 192 doors >= 0.66 m with 115
-recoveries, the corner door at 0.66/0.66/0.68/0.66 m for 0/10/27/45 degrees (flags off: 181, 222 recoveries; before
-the pinch band: 180, 172, corner 0.68/0.72/0.70/0.68); both on, 190 with 101 recoveries, but ``centre_runs`` made a
+past a turn point (control/passage.py), ``turn_leads`` alone passes all 192 doors >= 0.66 m with 84 recoveries,
+the narrowest 0.66 m at every angle (without the entry's merge heading: 191, 115; flags off: 181, 222; before the
+pinch band: 180, 172, corner 0.68/0.72/0.70/0.68); with ``centre_runs`` too (before the merge heading) 190 with 101
+recoveries, but ``centre_runs`` made a
 0.66 m side door at 10 degrees / 2.5 cm (a CI scene) take 99.5 s and 11 recoveries instead of 17.5 s and none:
 it stays off. Still open with ``turn_leads``: plans with and without the turn point can alternate while the robot
 stands on the axis already (a 0.70 m corner door at 45 degrees / 2.5 cm: one recovery before the door).
