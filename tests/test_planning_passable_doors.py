@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from runtime.mapping.config import MappingConfig
-from runtime.mapping.inflation import MAX_RAMP_COST, InflationRadii, PlanningLayers, obstacle_distance_m, passable_lethal_m
+from runtime.mapping.inflation import (MAX_RAMP_COST, InflationRadii, PlanningLayers, obstacle_distance_m,
+                                      passable_lethal_m)
 from runtime.mapping.layers import snapshot_from_tri
 from runtime.mapping.snapshot import FREE, OCCUPIED, GridGeometry
 from runtime.planning import NoPathFound, PlannerConfig, plan
@@ -101,7 +102,8 @@ def test_every_door_of_the_passable_width_is_open_to_the_planner(angle_deg):
 
 
 def test_the_old_radius_closed_them_from_18_degrees():
-    closed = [(a, ox, oy) for a in (18.0, 27.0, 33.0) for ox, oy in OFFSETS if not is_open(0.66, a, ox, oy, OLD_LETHAL_M)]
+    closed = [(a, ox, oy) for a in (18.0, 27.0, 33.0) for ox, oy in OFFSETS
+              if not is_open(0.66, a, ox, oy, OLD_LETHAL_M)]
     assert len(closed) >= 3                             # the bug this radius fixes
     assert all(is_open(0.66, 9.0, ox, oy, OLD_LETHAL_M) for ox, oy in OFFSETS)
 

@@ -66,7 +66,7 @@ class InflationRadii:
         if resolution_m is not None and robot.passable_width_m > 0:
             pinch = passable_lethal_m(robot.passable_width_m, resolution_m) - slack_m
             if pinch < lethal:
-                ramp_from = min(lethal, 0.5 * robot.passable_width_m - resolution_m * math.sqrt(0.5) - slack_m)
+                ramp_from = min(lethal, pinch_band_top_m(robot.passable_width_m, resolution_m) - slack_m)
                 lethal = pinch
         return cls(lethal_m=lethal, ramp_m=max(robot.circumscribed_radius_m, lethal), slack_m=slack_m,
                    ramp_from_m=ramp_from)
@@ -93,6 +93,12 @@ def passable_lethal_m(passable_width_m: float, resolution_m: float) -> float:
     exact footprint test (on the returns themselves) is the judge of the last centimetres, and the autonomy fails
     such a goal quickly (autonomy.py, control/passage.py)."""
     return 0.5 * passable_width_m - 0.9 * resolution_m
+
+
+def pinch_band_top_m(passable_width_m: float, resolution_m: float) -> float:
+    """Where the cost ramp starts falling with a passable width: half of it less half a cell diagonal (the lethal
+    radius before the lattice's pinch was measured, 0.2946 m for 0.66 m on 5 cm cells)."""
+    return 0.5 * passable_width_m - resolution_m * math.sqrt(0.5)
 
 
 def obstacle_distance_m(tri: np.ndarray, resolution_m: float) -> np.ndarray:

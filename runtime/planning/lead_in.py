@@ -38,14 +38,15 @@ them inherit that. Measured on the scan2d door sweep (264 scenes, 2026-12-25): w
 past a turn point (control/passage.py), ``turn_leads`` alone passes all 192 doors >= 0.66 m with 84 recoveries,
 the narrowest 0.66 m at every angle (without the entry's merge heading: 191, 115; flags off: 181, 222; before the
 pinch band: 180, 172, corner 0.68/0.72/0.70/0.68); with ``centre_runs`` too (before the merge heading) 190 with 101
-recoveries, but ``centre_runs`` made a
-0.66 m side door at 10 degrees / 2.5 cm (a CI scene) take 99.5 s and 11 recoveries instead of 17.5 s and none:
-it stays off. Still open with ``turn_leads``: plans with and without the turn point can alternate while the robot
-stands on the axis already (a 0.70 m corner door at 45 degrees / 2.5 cm: one recovery before the door).
+recoveries, but ``centre_runs`` made a 0.66 m side door at 10 degrees / 2.5 cm (a CI scene) take 99.5 s and 11
+recoveries instead of 17.5 s and none: it stays off. Still open with ``turn_leads``: plans with and without the turn
+point can alternate while the robot stands on the axis already (a 0.70 m corner door at 45 degrees / 2.5 cm: one
+recovery before the door).
 
 Each tight run's entry (``lead_ins_and_entries``: that point, or the point ``lead_m`` out on the axis where the path
-is on it already, and the axis; a turn's point and its heading onto the axis) is where the controller stops and turns before it drives in (control/entry.py) -- only where that point
-has cost 0: elsewhere the turn is blocked and the stop was a stall.
+is on it already, and the axis; a turn's point and its heading onto the axis) is where the controller stops and
+turns before it drives in (control/entry.py) -- only where that point has cost 0: elsewhere the turn is blocked and
+the stop was a stall.
 """
 from __future__ import annotations
 
