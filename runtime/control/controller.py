@@ -23,7 +23,8 @@ handed in) and keeps no state but the oscillation critic's. Per cycle:
    at 1 cm everywhere let a flank onto a blind wall corner in ``packets`` mode;
 7. the cheapest legal target wins and the command is the first control period of its ramp (inside the
    one-period window ``DwaDebug.window``). With nothing legal the command is zero and ``DwaDebug.failure`` is a
-   ``NoLegalTrajectory`` with the tally of veto reasons.
+   ``NoLegalTrajectory`` with the tally of veto reasons, unless the robot moves and that brake would not clear:
+   then down the padding ladder to zero, the first level where the brake or a target clears (``_descend``).
 """
 from __future__ import annotations
 
@@ -173,6 +174,10 @@ class DwaController:
             squeezed = self._evaluate(snapshot, pose, (v0, w0), path, rollouts, obstacles, pad, now)
             scan, veto, total, scaled = squeezed
         best = self._verified_best(obstacles, pose, (v0, w0), v, w, pad, veto, total)    # vetoes what fails
+        if best is None and pad is not None and (v0 != 0.0 or w0 != 0.0):
+            lower = self._descend(snapshot, pose, (v0, w0), path, gen, rollouts, obstacles, pad, now)
+            if lower is not None:
+                pad, scan, veto, total, scaled, best = lower
         legal = veto == 0
         counts = np.bincount(veto, minlength=len(self.veto_names))
         tally = {self.veto_names[c]: int(n) for c, n in enumerate(counts) if c and n}
@@ -208,6 +213,32 @@ class DwaController:
             if scan_rollouts(obstacles, one.x_m, one.y_m, one.yaw_rad, a, b).first_hit[0] < 0:
                 return best
             veto[best], total[best] = 1, np.inf
+        return None
+
+    def _descend(self, snapshot: MapSnapshot, pose: Pose2D, velocity: tuple[float, float], path: Path,
+                 gen: RampedTrajectoryGenerator, rollouts: Rollouts, obstacles: ObstacleWindow, pad: float,
+                 now: float):
+        """Nothing is legal at ``pad`` and the robot moves: the zero command brakes along a path nothing checked
+        (v at ``max_decel``, omega at ``max_alpha``: the arc straightens). dm_train_img_4899, ``frontier``,
+        ``scan2d``: at 0.78 m/s past a convex corner 2 cm off the flank's padding, every target collided at 2 cm
+        padding, the zero command drove the front corner straight onto it. So down the padding ladder, level by
+        level to zero (below it a target would be a contact the map predicts): where the braking path clears,
+        brake (None: the zero command); else the cheapest legal target there drives (with the slow rule below
+        ``slow_padding_m``); where neither clears at any level, brake.
+        Returns (padding, scan, veto, total, scaled, best) of the level that drives, or None."""
+        a0, b0 = 0.5 * self.robot.length_m, 0.5 * self.robot.width_m
+        brake = gen.rollouts(pose, velocity, np.zeros(1), np.zeros(1))
+        for level in (pad,) + tuple(x for x in self.padding_levels_m if 0.0 <= x < pad):
+            if scan_rollouts(obstacles, brake.x_m, brake.y_m, brake.yaw_rad, a0 + level, b0 + level).first_hit[0] < 0:
+                return None
+            if level == pad:
+                continue
+            scan, veto, total, scaled = self._evaluate(snapshot, pose, velocity, path, rollouts, obstacles, level,
+                                                       now)
+            best = self._verified_best(obstacles, pose, velocity, rollouts.v_mps, rollouts.omega_radps, level,
+                                       veto, total)
+            if best is not None:
+                return level, scan, veto, total, scaled, best
         return None
 
     def rotate_in_place(self, snapshot: MapSnapshot, pose: Pose2D, velocity: tuple[float, float] | MotionState,
