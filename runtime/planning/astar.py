@@ -23,7 +23,8 @@ from ..mapping.snapshot import GridGeometry, MapSnapshot
 from ..messages import Path
 from . import kernels
 from .config import PlannerConfig
-from .failures import GoalOccupied, NoPathFound, PlannerTimedOut, StartOccupied
+from . import heading_start
+from .failures import GoalOccupied, NoPathFound, PlannerTimedOut, PlanningFailure, StartOccupied
 from .lead_in import door_cells, lead_ins_and_entries
 
 # Tie-break: inflate the heuristic by one part in a million so that, among equal-f nodes, the one nearer the goal
@@ -146,10 +147,39 @@ class AStarPlanner:
         return self._ws
 
     def plan(self, snapshot: MapSnapshot, start_xy: tuple[float, float], goal_xy: tuple[float, float], *,
-             expired: Callable[[], bool] | None = None, prefer_turns: tuple = ()) -> Path:
+             expired: Callable[[], bool] | None = None, prefer_turns: tuple = (),
+             start_yaw_rad: float | None = None) -> Path:
         """Shortest cost-weighted path from ``start_xy`` to ``goal_xy`` (odom metres) on ``snapshot``.
         ``prefer_turns``: a previous path's ``extra["turns"]`` (lead_in.py's turn leads, kept where they still
-        serve); the path's own are in its ``extra["turns"]`` ((turn x, y, merge x, y), metres)."""
+        serve); the path's own are in its ``extra["turns"]`` ((turn x, y, merge x, y), metres). With
+        ``start_yaw_rad`` (the robot's heading) and ``heading_lead_m`` > 0, a start where the robot cannot turn
+        may begin with a straight run along the heading (heading_start.py; ``extra["heading_lead"]``: its end)."""
+        path = self._plan(snapshot, start_xy, goal_xy, expired, prefer_turns)
+        lethal, cost = _arrays(snapshot)
+        if start_yaw_rad is None or self.config.heading_lead_m <= 0 or not heading_start.wants_lead(
+                cost, snapshot.geometry, start_xy, float(start_yaw_rad), path.xy_m):
+            return path
+        best = None
+        for point in heading_start.lead_points(lethal, cost, self._lut, snapshot.geometry, start_xy,
+                                               float(start_yaw_rad), self.config.heading_lead_m):
+            try:
+                rest = self._plan(snapshot, point, goal_xy, expired, prefer_turns)
+            except PlanningFailure:
+                continue
+            total = math.hypot(point[0] - start_xy[0], point[1] - start_xy[1]) + rest.extra["length_m"]
+            if best is None or total < best[0]:
+                best = (total, point, rest)
+        if best is None:
+            return path
+        total, point, rest = best
+        xy = np.vstack((np.array([start_xy], dtype=np.float64), rest.xy_m))
+        xy.setflags(write=False)
+        extra = dict(rest.extra, length_m=total, heading_lead=point)
+        extra["expansions"] = rest.extra["expansions"] + path.extra["expansions"]
+        return Path(stamp_s=rest.stamp_s, xy_m=xy, extra=extra)
+
+    def _plan(self, snapshot: MapSnapshot, start_xy: tuple[float, float], goal_xy: tuple[float, float],
+              expired: Callable[[], bool] | None, prefer_turns: tuple) -> Path:
         config, lut, geo = self.config, self._lut, snapshot.geometry
         lethal, cost = _arrays(snapshot)
         start_xy = (float(start_xy[0]), float(start_xy[1]))

@@ -34,6 +34,9 @@ class PlannerConfig:
     turn_leads: bool = True             # where the robot can turn nowhere on a door's axis (a corner door), the lead-in
                                         # is a turn point beside the axis merging onto it (lead_in.py); false: the
                                         # longest straight run
+    heading_lead_m: float = 1.5         # where the robot cannot turn (start cost > 0) and the path leaves > 45 deg off
+                                        # its heading, the path first runs straight ahead or back, up to this far,
+                                        # to a cell where it can (heading_start.py); 0 = off
     centre_runs: bool = False           # a straight tight run is moved onto its opening's centre line (lead_in.py;
                                         # experimental, off: see there for what it did)
 
@@ -49,6 +52,8 @@ class PlannerConfig:
         positive("deadline_check_every", self.deadline_check_every)
         if not self.heuristic_weight >= 1.0:
             raise ValueError(f"heuristic_weight must be >= 1 (got {self.heuristic_weight})")
+        if self.heading_lead_m < 0:
+            raise ValueError(f"heading_lead_m must be >= 0 (got {self.heading_lead_m})")
         if self.lead_in_m < 0:
             raise ValueError(f"lead_in_m must be >= 0 (got {self.lead_in_m})")
         if self.start_escape_radius_m < 0:
