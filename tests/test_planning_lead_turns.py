@@ -100,14 +100,3 @@ def test_on_by_default_and_off_a_corner_door_gets_the_long_straight_lead_in_and_
     path = plan(snap, (1.0, 3.0), (3.2, 0.85), PlannerConfig(turn_leads=False))
     assert _straight_before(path.xy_m, 2.0, 0.85, tol=0.03) >= 0.95
     assert path.extra["entries"] == () and path.extra["turns"] == ()
-
-
-@pytest.mark.parametrize("y", [0.85, 0.90, 0.95])
-def test_a_start_on_a_corner_doors_axis_goes_straight_in_a_cell_or_two_off_it_too(y):
-    """0.3 m before the door, on the axis (y = 0.875) or up to 2 cells off it: no turn lead, the path goes in
-    (before, 1 cell off backed off 0.9 m to a turn point while 0.5 cm off went straight: a robot standing there
-    turned to and fro). 4 cells off it still backs off (the test above)."""
-    path = plan(_corner_door_scene(), (1.7, y), (3.2, 0.85), PlannerConfig())
-    assert path.extra["turns"] == ()
-    assert np.all(path.xy_m[:, 0] >= 1.7 - 1e-9)                       # never behind the start
-    assert np.all(np.abs(path.xy_m[1:-1, 1] - 0.875) < 0.03)            # then along the axis

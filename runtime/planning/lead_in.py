@@ -39,10 +39,9 @@ past a turn point (control/passage.py), ``turn_leads`` alone passes all 192 door
 the narrowest 0.66 m at every angle (without the entry's merge heading: 191, 115; flags off: 181, 222; before the
 pinch band: 180, 172, corner 0.68/0.72/0.70/0.68); with ``centre_runs`` too (before the merge heading) 190 with 101
 recoveries, but ``centre_runs`` made a 0.66 m side door at 10 degrees / 2.5 cm (a CI scene) take 99.5 s and 11
-recoveries instead of 17.5 s and none: it stays off. A start already in a turn lead's lane (within
-``TURN_LANE_CELLS`` of the axis, nearer the door than a merge point) gets no turn lead (``_start_in_lane``): plans with and
-without the turn point alternated while the robot stood on the axis (a 0.70 m corner door at 45 degrees / 2.5 cm:
-one recovery before the door).
+recoveries instead of 17.5 s and none: it stays off. Still open with ``turn_leads``: plans with and without the turn
+point can alternate while the robot stands on the axis already (a 0.70 m corner door at 45 degrees / 2.5 cm: one
+recovery before the door).
 
 Each tight run's entry (``lead_ins_and_entries``: that point, or the point ``lead_m`` out on the axis where the path
 is on it already, and the axis; a turn's point and its heading onto the axis) is where the controller stops and
@@ -154,17 +153,14 @@ def _lead(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, lead_cell
         return None                                     # the path's end itself is on the axis
     if float(np.dot(vertices[k] - vertices[end], axis)) >= 0.9 * lead_cells:
         return None                                     # already straight for long enough
-    e = vertices[end]
-    lengths = np.arange(LEAD_RANGE[0] * lead_cells, LEAD_RANGE[1] * lead_cells + 1e-9, 1.0)
-    corner = step < 0 and prefer is not None and all(_cost_at(cost, e + axis * x) > 0 for x in lengths)
-    if corner and _start_in_lane(vertices, end, axis, lead_cells, lethal, cost, lut, max_mult):
-        return None                                     # on the axis already, as a turn lead would leave it
     if step < 0 and prefer is not None:          # None: no turn leads (PlannerConfig.turn_leads)
         kept = _kept_turn(vertices, end, axis, lead_cells, lethal, cost, lut, max_mult, prefer)
         if kept is not None:
             return kept
+    e = vertices[end]
     near_lethal = lethal_near(lethal, e, LEAD_RANGE[1] * lead_cells + CLEARANCE_CAP_CELLS + 2)
     best = None                         # ((cost, -clearance, |length - lead|), lo, hi, p)
+    lengths = np.arange(LEAD_RANGE[0] * lead_cells, LEAD_RANGE[1] * lead_cells + 1e-9, 1.0)
     for length in lengths:
         found = _lead_at(vertices, end, step, axis, length, lethal, cost, lut, max_mult)
         if found is not None:
@@ -172,7 +168,8 @@ def _lead(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, lead_cell
             rank = (p_cost, -_clearance(near_lethal, p, CLEARANCE_CAP_CELLS), abs(length - lead_cells))
             if best is None or rank < best[0]:
                 best = (rank, lo, hi, p)
-    if corner and (best is None or best[0][0] > 0):
+    if step < 0 and prefer is not None and (best is None or best[0][0] > 0) and \
+            all(_cost_at(cost, e + axis * length) > 0 for length in lengths):
         # no point in the usual range where the robot may turn in place (whether or not the robot is nearer the
         # door than that range): a door beside a wall that runs on along its axis (a jamb flush with a room's
         # side wall). A turn point beside the axis, merging onto it at a shallow angle ...
@@ -231,19 +228,6 @@ def _turn_lead(vertices: np.ndarray, end: int, axis: np.ndarray, lead_cells: flo
         if angle in best:
             return best[angle][1:]
     return None
-
-
-def _start_in_lane(vertices: np.ndarray, end: int, axis: np.ndarray, lead_cells: float, lethal, cost, lut,
-                   max_mult: float) -> bool:
-    """The path's start lies in a turn lead's lane on a corner door's axis: within ``TURN_LANE_CELLS`` of it,
-    nearer the opening than any merge point (``TURN_RUN`` lead lengths), the way to the opening clear. Why: a start a cell off the axis counted as off it (the path's own stretch on the axis is measured
-    to 0.75 cells), so the plan backed off to a turn point, and the next, from a pose a little nearer the axis,
-    went straight in: a robot standing on the axis turned to and fro (a 0.70 m corner door at 45 degrees)."""
-    rel = vertices[0] - vertices[end]
-    along = float(rel @ axis)
-    across = abs(float(rel @ np.array([-axis[1], axis[0]])))
-    return (0.0 <= along <= TURN_RUN * lead_cells and across <= TURN_LANE_CELLS
-            and _clear(lethal, cost, lut, vertices[0], vertices[end], max_mult))
 
 
 def _turn_anchor(vertices: np.ndarray, end: int, along_of: np.ndarray, turn_along: float, turn: np.ndarray, lethal,
