@@ -107,3 +107,16 @@ def test_frontier_scan2d_seed7_drives_out_of_the_gap_instead_of_stalling_in_it()
     recoveries = [e for e in result.runtime.events if e.kind == "recovery"]
     assert len(recoveries) <= 1 and result.collisions == 0
     assert result.curve[-1][1] >= 0.94
+
+
+def test_a_path_with_a_turn_lead_gets_no_heading_lead():
+    """Near a corner door the path backs off to its turn point on purpose: no lead ahead of that."""
+    from test_planning_astar import _corner_door_scene
+    snap = _corner_door_scene()
+    start = (1.7, 1.05)                                       # 0.3 m before the door, 4 cells off its axis
+    plain = AStarPlanner().plan(snap, start, (3.2, 0.85))
+    assert plain.extra["turns"] and _cost_at(snap, start) > 0
+    for yaw in (math.pi / 2, -math.pi / 2, 0.0):
+        path = AStarPlanner().plan(snap, start, (3.2, 0.85), start_yaw_rad=yaw)
+        assert "heading_lead" not in path.extra
+        np.testing.assert_array_equal(path.xy_m, plain.xy_m)

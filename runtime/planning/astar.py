@@ -156,8 +156,9 @@ class AStarPlanner:
         may begin with a straight run along the heading (heading_start.py; ``extra["heading_lead"]``: its end)."""
         path = self._plan(snapshot, start_xy, goal_xy, expired, prefer_turns)
         lethal, cost = _arrays(snapshot)
-        if start_yaw_rad is None or self.config.heading_lead_m <= 0 or not heading_start.wants_lead(
-                cost, snapshot.geometry, start_xy, float(start_yaw_rad), path.xy_m):
+        if start_yaw_rad is None or self.config.heading_lead_m <= 0 or path.extra["turns"]:
+            return path              # a turn lead backs off to its own turn point on purpose (lead_in.py)
+        if not heading_start.wants_lead(cost, snapshot.geometry, start_xy, float(start_yaw_rad), path.xy_m):
             return path
         best = None
         for point in heading_start.lead_points(lethal, cost, self._lut, snapshot.geometry, start_xy,

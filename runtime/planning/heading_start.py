@@ -10,7 +10,10 @@ at 0.92). Here, where the start's cost is > 0 and the path's first ``LOOK_M`` le
 off the heading (either way), the path starts with a straight run along the heading, forward or back, to the
 nearest cell of cost 0 (where the robot may turn in place) within ``PlannerConfig.heading_lead_m``, over cells the
 planner may cross; the search goes on from there. Of the two directions, the shorter whole path wins; with neither
-(a corridor narrower than the circumscribed circle, a wall ahead and behind) the path is left as it was.
+(a corridor narrower than the circumscribed circle, a wall ahead and behind) the path is left as it was. A path with
+a turn lead (a corner door, lead_in.py) is left as it is too: it backs off to its turn point on purpose, and a lead
+sent the robot round in circles before the door (the door sweep's corner door, 0.68 m at 10 degrees / 2.5 cm:
+passed in 92 s without the lead, not in 120 s with it).
 """
 from __future__ import annotations
 
