@@ -155,14 +155,20 @@ class AStarPlanner:
         ``start_yaw_rad`` (the robot's heading) and ``heading_lead_m`` > 0, a start where the robot cannot turn
         may begin with a straight run along the heading (heading_start.py; ``extra["heading_lead"]``: its end)."""
         path = self._plan(snapshot, start_xy, goal_xy, expired, prefer_turns)
-        lethal, cost = _arrays(snapshot)
         if start_yaw_rad is None or self.config.heading_lead_m <= 0 or path.extra["turns"]:
             return path              # a turn lead backs off to its own turn point on purpose (lead_in.py)
-        if not heading_start.wants_lead(cost, snapshot.geometry, start_xy, float(start_yaw_rad), path.xy_m):
+        if not heading_start.wants_lead(snapshot.cost, snapshot.geometry, start_xy, float(start_yaw_rad), path.xy_m):
             return path
+        return self._heading_led(snapshot, start_xy, goal_xy, float(start_yaw_rad), expired, prefer_turns, path)
+
+    def _heading_led(self, snapshot: MapSnapshot, start_xy, goal_xy, yaw: float, expired, prefer_turns: tuple,
+                     plain: Path) -> Path:
+        """``plain`` with a straight run ahead or back first (heading_start.py): the shorter whole path of the two
+        directions that have a lead point and a path on from it; ``plain`` where neither has."""
+        lethal, cost = _arrays(snapshot)
         best = None
-        for point in heading_start.lead_points(lethal, cost, self._lut, snapshot.geometry, start_xy,
-                                               float(start_yaw_rad), self.config.heading_lead_m):
+        for point in heading_start.lead_points(lethal, cost, self._lut, snapshot.geometry, start_xy, yaw,
+                                               self.config.heading_lead_m):
             try:
                 rest = self._plan(snapshot, point, goal_xy, expired, prefer_turns)
             except PlanningFailure:
@@ -171,12 +177,12 @@ class AStarPlanner:
             if best is None or total < best[0]:
                 best = (total, point, rest)
         if best is None:
-            return path
+            return plain
         total, point, rest = best
         xy = np.vstack((np.array([start_xy], dtype=np.float64), rest.xy_m))
         xy.setflags(write=False)
         extra = dict(rest.extra, length_m=total, heading_lead=point)
-        extra["expansions"] = rest.extra["expansions"] + path.extra["expansions"]
+        extra["expansions"] = rest.extra["expansions"] + plain.extra["expansions"]
         return Path(stamp_s=rest.stamp_s, xy_m=xy, extra=extra)
 
     def _plan(self, snapshot: MapSnapshot, start_xy: tuple[float, float], goal_xy: tuple[float, float],
