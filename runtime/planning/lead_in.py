@@ -57,6 +57,7 @@ import numpy as np
 from . import kernels
 from .opening_axis import lethal_near, opening_axis
 
+MIN_RUN_CELLS = 3           # a tight run this many path cells long or more is an opening (lead-in, entry)
 WALL_RADIUS_M = 0.8         # the walls within this of an opening give its axis (``opening_axis``)
 LEAD_RANGE = (0.5, 1.5)     # lead lengths tried, times lead_m, a cell apart: the cheapest wins, then the one
                             # farthest from lethal cells, then the nearest lead_m
@@ -77,8 +78,11 @@ def door_cells(cells: np.ndarray, lethal: np.ndarray, cost: np.ndarray, keep_cos
     cost byte is ``keep_cost`` or more is; one of ``door_cost`` or more only where lethal cells lie on opposite
     sides of it (within ``radius_cells``, their directions more than 120 degrees apart): between a door's jambs
     or in a narrow corridor, not beside a single wall or round a convex corner, where keeping the search's own
-    cells leaves a staircase. Such a run counts only where none of its cells is ``keep_cost`` deep (a tighter
-    door keeps the extent its deep cells give, and its lead-in and entry with it). Why two levels: a 0.58 m robot
+    cells leaves a staircase. Such a run counts only where its ``keep_cost``-deep cells make no run of
+    ``MIN_RUN_CELLS`` of their own (a tighter door keeps the extent its deep cells give, and its lead-in and entry
+    with it): one or two deep cells, a wall's noise, took the whole door's lead-in and entry away (a 0.70 m corner
+    door at 27 degrees / 2.5 cm with ``packets``: no turn lead until the robot stood in the door's mouth, diagonal
+    and boxed in, where the goal failed). Why two levels: a 0.58 m robot
     needs an entry along the axis of a 0.70 m door too, but the ramp is that deep along every wall the path
     skirts."""
     c = cost[cells[:, 0], cells[:, 1]]
@@ -94,9 +98,10 @@ def door_cells(cells: np.ndarray, lethal: np.ndarray, cost: np.ndarray, keep_cos
         u = v / d[:, None]
         door[i] = bool((u @ u[int(np.argmin(d))] < -0.5).any())
     out = deep.copy()
-    for first, last in _tight_runs(door):          # a run with deep cells keeps its deep cells' extent
-        if not deep[first:last + 1].any():
-            out[first:last + 1] = True
+    for first, last in _tight_runs(door):          # a run with deep cells keeps its deep cells' extent ...
+        deep_runs = _tight_runs(deep[first:last + 1])
+        if not deep_runs or max(b - a for a, b in deep_runs) < MIN_RUN_CELLS - 1:
+            out[first:last + 1] = True             # ... where they make a run of their own
     return out
 
 
@@ -379,7 +384,7 @@ def lead_ins_and_entries(vertices: np.ndarray, tight: np.ndarray, lethal: np.nda
     turn leads used are appended to ``turns_out``. ``centre``: straight tight runs onto their centre lines first
     (``_centre_run``)."""
     out = vertices.astype(np.float64)
-    runs = [r for r in _tight_runs(tight) if r[1] - r[0] >= 2]
+    runs = [r for r in _tight_runs(tight) if r[1] - r[0] >= MIN_RUN_CELLS - 1]
     if lead_m <= 0 or len(vertices) < 3 or not runs:
         return out, []
     radius = WALL_RADIUS_M / resolution_m
