@@ -1,12 +1,13 @@
 """Door scenes for closed-loop tests: two rooms joined by a door, the same with the door in the rooms' corner (its
-jamb flush with their common side wall), and a 1.0 m corridor with a door in its side wall.
+jamb flush with their common side wall), the rooms offset by the door (a Z: its upper jamb flush with one room's
+wall, its lower jamb with the other's), and a 1.0 m corridor with a door in its side wall.
 
 The truth is drawn at ``TRUTH_RES_M`` (1 cm), so a door's effective width -- the widest disc that passes, measured
 to the occupied cell edges of the truth -- is exactly ``width_m`` for every width of the 0.60-0.80 m sweep in 2 cm
 steps, while the runtime maps at 5 cm. The runtime's odom grid is the start pose's, so two knobs place the door
 against it: ``angle_deg`` turns the start heading (every wall then lies at that angle to the odom grid) and
 ``offset_m`` shifts the start along both axes (the jambs then fall at another sub-cell position). The robot's
-start faces the door's wall (two rooms, corner door) or runs along the corridor (side door), rotated by
+start faces the door's wall (two rooms, corner door, Z door) or runs along the corridor (side door), rotated by
 ``angle_deg`` off that.
 """
 from __future__ import annotations
@@ -22,7 +23,7 @@ from runtime.mapping.mapio import FREE, OCCUPIED, save_map
 
 TRUTH_RES_M = 0.01
 WALL_M = 0.15                  # thickness of the wall holding the door
-Layout = Literal["two_rooms", "side_door", "corner_door"]
+Layout = Literal["two_rooms", "side_door", "corner_door", "z_door"]
 
 
 @dataclass(frozen=True)
@@ -39,7 +40,7 @@ class DoorScene:
         return f"{self.layout}_w{self.width_m:.2f}_a{self.angle_deg:g}_o{self.offset_m:.3f}"
 
     def far_side(self, x_m: float, y_m: float) -> bool:
-        if self.layout in ("two_rooms", "corner_door"):
+        if self.layout in ("two_rooms", "corner_door", "z_door"):
             return x_m > 4.1 + WALL_M + 0.6
         return y_m > 1.1 + WALL_M + 0.6
 
@@ -101,7 +102,18 @@ def _corner_door(width_m: float) -> tuple[np.ndarray, tuple[float, float, float]
     return c.img, (2.0, 2.1, 0.0)
 
 
-_LAYOUTS = {"two_rooms": _two_rooms, "side_door": _side_door, "corner_door": _corner_door}
+def _z_door(width_m: float) -> tuple[np.ndarray, tuple[float, float, float]]:
+    """Two rooms offset by the door: the door in room A's upper right corner (its upper jamb is A's top wall,
+    y = 4.1) and in room B's lower left corner (its lower jamb is B's bottom wall, y = 4.1 - width): a corner door
+    on both faces, the side walls on opposite sides, as where he_e3fb5a6f's robot stalled both ways (0.70 m)."""
+    c = _Canvas(10.35, 8.2)
+    c.free(0.1, 0.1, 4.1, 4.1)
+    c.free(4.1 + WALL_M, 4.1 - width_m, 10.25, 8.1)
+    c.free(4.0, 4.1 - width_m, 4.4, 4.1)
+    return c.img, (2.0, 2.1, 0.0)
+
+
+_LAYOUTS = {"two_rooms": _two_rooms, "side_door": _side_door, "corner_door": _corner_door, "z_door": _z_door}
 
 
 def widths_m(lo_m: float = 0.60, hi_m: float = 0.80, step_m: float = 0.02) -> list[float]:

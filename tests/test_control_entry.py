@@ -77,6 +77,21 @@ def test_a_replanned_path_through_the_same_door_does_not_stop_the_robot_again():
     assert step.phase == "" and entry.entries_done == 1
 
 
+def test_a_robot_back_at_a_door_from_elsewhere_stops_at_its_entry_again():
+    """Remembered while the robot stays near (replans do not stop it twice), forgotten once it is farther than
+    forget_m: through a door, out again, and back 25 s later it had driven in without the stop, 37 degrees
+    askew (he_76ef973a)."""
+    entry, path = DoorEntry(), side_door_path()
+    entry.step(path, Pose2D(0.0, 2.0, 0.0, 0.0), now=0.0)
+    entry.step(path, Pose2D(1.0, 3.0, 0.0, 0.0), now=1.0)
+    entry.step(path, Pose2D(2.0, 3.0, 0.0, math.pi / 2), now=2.0)          # aligned: finished
+    assert entry.entries_done == 1
+    assert entry.step(path, Pose2D(3.0, 2.2, 0.0, 0.0), now=3.0).phase == ""     # 0.8 m back: still finished
+    entry.step(Path(stamp_s=4.0, xy_m=np.array([[0.5, 0.0], [0.0, 0.0]])), Pose2D(4.0, 0.5, 0.0, math.pi), 4.0)
+    step = entry.step(path, Pose2D(25.0, 2.0, 0.0, 0.0), now=25.0)          # was 2.5 m away: forgotten
+    assert step.phase == APPROACH and np.allclose(step.path.xy_m[-1], ENTRY[:2])
+
+
 def test_an_entry_behind_the_robot_or_off_its_path_or_too_far_is_ignored():
     entry = DoorEntry()
     past = Pose2D(0.0, 3.0, 0.2, math.pi / 2)                    # beyond the point along the axis already

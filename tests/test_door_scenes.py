@@ -38,6 +38,8 @@ def through(scene: DoorScene, result) -> bool:
     (DoorScene("side_door", 0.70, 27.0), "scan2d"),            # was 2 failed goals and 7 recoveries, then refused
     (DoorScene("side_door", 0.66, 27.0, 0.025), "scan2d"),     # was closed by the lattice pinch (all_blacklisted
                                                                # at 4.1 s; test_planning_passable_doors.py)
+    (DoorScene("z_door", 0.70, 0.0), "scan2d"),                # he_e3fb5a6f's door: 12 recoveries, not through
+                                                               # (the axis leant 21 degrees; opening_axis.py)
 ], ids=lambda v: v.name if isinstance(v, DoorScene) else v)
 def test_the_robot_drives_through_a_door_it_fits(tmp_path, scene, sensor):
     result = drive(scene, tmp_path, sensor)
@@ -65,7 +67,7 @@ def test_off_a_corridor_the_robot_stops_on_the_door_axis_and_turns_before_it_dri
     assert result.runtime.autonomy.entry.entries_done >= 1
 
 
-@pytest.mark.parametrize("layout", ["two_rooms", "side_door", "corner_door"])
+@pytest.mark.parametrize("layout", ["two_rooms", "side_door", "corner_door", "z_door"])
 @pytest.mark.parametrize("width_m", [0.60, 0.67, 0.80])
 def test_the_door_is_exactly_as_wide_as_asked_in_the_truth(tmp_path, layout, width_m):
     """The effective width (free run across the door, to the occupied cells' edges) is the scene's width."""

@@ -1,12 +1,13 @@
 """The whole door sweep (slow): widths 0.60-0.80 m in 2 cm steps x angles 0/10/27/45 deg x two sub-cell offsets x
-the three layouts, closed loop (lock-step, scan2d, sensor noise on, frontier, seed 3). Writes the table the issue asks
-for to ``out/door_sweep/`` (``runs.csv``: one row per scene; ``table.md``: per layout and angle the narrowest
+the four layouts (door_scenes.py), closed loop (lock-step, scan2d, sensor noise on, frontier, seed 3). Writes the
+table the issue asks for to ``out/door_sweep/`` (``runs.csv``: one row per scene; ``table.md``: per layout and angle the narrowest
 width passed at both offsets, and the refusal times of the doors narrower than the padded body).
 
 What must hold: 0 collisions everywhere; every door narrower than the body plus twice the footprint padding
 (< 0.62 m) is never driven through and, where the planner let the explorer try it, its goal failed within 30 s;
 with scan2d, every door of 0.66 m or more is driven through (192 of 192 since the pinch band and the turn leads,
-2026-12-25: 84 recoveries, 165 passes without one; the table's narrowest width is 0.66 m everywhere).
+2026-12-25: 84 recoveries, 165 passes without one; the table's narrowest width is 0.66 m everywhere; with the Z
+door and its axis from the walls' edges, 256 of 256, 68 recoveries).
 
     .venv/bin/python -m pytest -m slow tests/test_door_sweep.py
     DOOR_SWEEP_LAYOUTS=two_rooms DOOR_SWEEP_ANGLES=0,10 DOOR_SWEEP_WIDTHS=0.60,0.66 ...   (a part of it)
@@ -30,7 +31,7 @@ SENSOR = os.environ.get("DOOR_SWEEP_SENSOR", "scan2d")
 OUT = Path(os.environ.get("DOOR_SWEEP_OUT") or Path(__file__).resolve().parents[1] / "out"
            / ("door_sweep" if SENSOR == "scan2d" else f"door_sweep_{SENSOR}"))
 PADDED_BODY_M = 0.62
-LAYOUTS = os.environ.get("DOOR_SWEEP_LAYOUTS", "two_rooms,side_door,corner_door").split(",")
+LAYOUTS = os.environ.get("DOOR_SWEEP_LAYOUTS", "two_rooms,side_door,corner_door,z_door").split(",")
 ANGLES = [float(a) for a in os.environ.get("DOOR_SWEEP_ANGLES", "0,10,27,45").split(",")]
 WIDTHS = [float(w) for w in os.environ["DOOR_SWEEP_WIDTHS"].split(",")] if os.environ.get("DOOR_SWEEP_WIDTHS") \
     else widths_m()

@@ -432,3 +432,21 @@ def test_the_axis_of_a_door_in_a_corner_comes_from_both_walls_at_any_angle(angle
     axis = opening_axis(lethal, staircase, 16.0)
     got = math.degrees(math.atan2(axis[0], axis[1]))
     assert abs((got - angle_deg + 180) % 360 - 180) <= 2.0, got
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 10.0, 27.0, 45.0, 63.0, 80.0])
+def test_the_axis_of_a_z_door_follows_its_walls_not_their_offset(angle_deg):
+    """A door whose side walls run off on opposite sides (a Z: he_e3fb5a6f's 0.70 m door): two parallel walls
+    offset along their length. The line fit of their cells leaned 21 degrees across the door (a slanted lead-in,
+    the robot stalled nose-in); the axis is the walls' direction."""
+    from runtime.planning.opening_axis import opening_axis
+    a = math.radians(angle_deg)
+    yy, xx = np.mgrid[0:60, 0:60].astype(np.float64)
+    along = (xx - 30) * math.cos(a) + (yy - 30) * math.sin(a)
+    across = -(xx - 30) * math.sin(a) + (yy - 30) * math.cos(a)
+    lethal = ((across > 7) & (along < 2)) | ((across < -7) & (along > -2))     # 0.7 m between, jambs 4 cells
+    t = np.arange(-8, 1)[:, None]
+    staircase = np.rint(30 + t * np.array([math.sin(a + 0.25), math.cos(a + 0.25)])).astype(np.float64)
+    axis = opening_axis(lethal, staircase, 16.0)
+    got = math.degrees(math.atan2(axis[0], axis[1]))
+    assert abs((got - angle_deg + 180) % 360 - 180) <= 2.0, got

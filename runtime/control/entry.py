@@ -18,7 +18,8 @@ opening):
    entry near a finished one stays finished, so a replan does not stop the robot twice at one door.
 
 The state outlives goals (the explorer re-chooses its goal about every second); finished entries are
-remembered for ``memory_s``. Nothing here reads a clock (``now`` is handed in).
+remembered for ``memory_s`` while the robot stays within ``forget_m`` of them. Nothing here reads a clock
+(``now`` is handed in).
 """
 from __future__ import annotations
 
@@ -61,7 +62,10 @@ class EntryConfig:
     turn_reach_m: float = 0.10     # a turn lead's point (beside the axis, planning/lead_in.py) counts as reached
                                    # this close, and is not centred: the robot turns anywhere near it, and at 2.5 cm
                                    # it circled the point for 10 s
-    memory_s: float = 60.0         # a finished entry is not stopped at again for this long
+    memory_s: float = 60.0         # a finished entry is not stopped at again for this long ...
+    forget_m: float = 1.0          # ... while the robot stays this close to it: back from elsewhere, it stops
+                                   # again (he_76ef973a: through a 0.70 m door, out again, back 25 s later
+                                   # without the stop, 37 degrees askew in the door's mouth, the goal failed)
     near_m: float = 0.2            # the opening's sides: the obstacles this far beyond the point along the axis ...
     far_m: float = 1.0             # ... up to this far ...
     half_width_m: float = 0.6      # ... and this close to it (``centre_on_opening``)
@@ -70,7 +74,7 @@ class EntryConfig:
     def __post_init__(self) -> None:
         for name in ("reach_m", "turn_reach_m", "align_rad", "settle_m", "settle_move_m", "settle_turn_rad",
                      "settle_s", "on_path_m", "ahead_m", "same_m", "leave_m", "lane_m", "pass_rad", "past_m",
-                     "max_s", "memory_s", "near_m", "far_m", "half_width_m"):
+                     "max_s", "memory_s", "forget_m", "near_m", "far_m", "half_width_m"):
             positive(name, getattr(self, name))
         if self.side_points < 1 or self.far_m <= self.near_m:
             raise ValueError("side_points must be >= 1 and far_m > near_m")
@@ -108,7 +112,8 @@ class DoorEntry:
         if not self.config.enabled:
             return EntryStep(path)
         self._now = now
-        self._finished = [f for f in self._finished if now - f[3] <= self.config.memory_s]
+        self._finished = [f for f in self._finished if now - f[3] <= self.config.memory_s
+                          and math.hypot(f[0] - pose.x_m, f[1] - pose.y_m) <= self.config.forget_m]
         before = self._active
         entry = self._current(path, pose, now)
         turn = entry is not None and _is_turn_point(path, entry)

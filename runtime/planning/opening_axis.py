@@ -12,6 +12,10 @@ import cv2
 import numpy as np
 
 SQUARE_PEAK = 1.6           # walls that meet square: the best angle bunches their edges this much more than most
+EDGE_BLUR_CELLS = 1.0       # the lethal window's blur before its edges' directions are read (wall_direction)
+MIN_COHERENCE = 0.3         # edge directions (x4) agreeing less than this: clutter, no walls
+REFINE_DEG = 8.0            # the direction again from the edges this near it only
+AGREE_DEG = 6.0             # a line fit this far from the edges' direction is leant by offset walls (a Z)
 
 
 def principal_direction(cells: np.ndarray) -> np.ndarray:
@@ -30,7 +34,13 @@ def opening_axis(lethal: np.ndarray, cells: np.ndarray, radius_cells: float) -> 
     around it, i.e. the lethal cells within ``radius_cells`` of the stretch's middle, lie along one line (a door's
     wall) or along two parallel ones (a corridor); the axis is that line's direction or its normal, whichever lies
     nearer the cells' own direction, which on a 5 cm grid is good to ~15 degrees only (a staircase) where the
-    walls' is good to a degree or two. The cells' own direction when the walls give no clear line."""
+    walls' is good to a degree or two. The cells' own direction when the walls give no clear line. Where the fit
+    (or, for an L, the bunching) and the edges' direction (``wall_direction``) differ by more than ``AGREE_DEG``,
+    the edges': where a door's side walls run off on opposite sides (a Z: the jamb above flush with one room's
+    wall, the jamb below with the other's, he_e3fb5a6f's 0.70 m door) the two parallel walls are offset along
+    their length, and the line fit about their common middle leaned 21 degrees across the door: the lead-in came
+    in at that slant and the robot stalled nose-in, both ways. (The fit is kept where they agree: on straight
+    walls it is good to 0.6 degrees, the edges to 4.)"""
     rough = principal_direction(cells)
     centre = cells.mean(axis=0)
     pts = lethal_near(lethal, centre, radius_cells)
@@ -39,15 +49,52 @@ def opening_axis(lethal: np.ndarray, cells: np.ndarray, radius_cells: float) -> 
         return rough
     centred = pts - pts.mean(axis=0)
     _, sv, vt = np.linalg.svd(centred, full_matrices=False)
-    if sv[0] < 1.5 * sv[1]:
-        along = _square_walls(lethal, centre, radius_cells)     # not one line: a corner's two walls?
-        if along is None:
-            return rough                                # clutter, not walls
-    else:
-        along = vt[0]
+    along = _square_walls(lethal, centre, radius_cells) if sv[0] < 1.5 * sv[1] else vt[0]   # not one line: an L?
+    edges = wall_direction(lethal, centre, radius_cells)
+    if along is None or (edges is not None and _apart_deg(along, edges) > AGREE_DEG):
+        along = edges                                   # offset walls (a Z) lean the fits; None: clutter
+    if along is None:
+        return rough
     normal = np.array([-along[1], along[0]])
     axis = along if abs(float(along @ rough)) >= abs(float(normal @ rough)) else normal
     return axis if float(axis @ rough) >= 0 else -axis
+
+
+def wall_direction(lethal: np.ndarray, centre: np.ndarray, radius_cells: float) -> np.ndarray | None:
+    """The walls' direction (dy, dx), modulo 90 degrees, round ``centre``: the mean of the lethal cells' edge
+    directions within ``radius_cells``, each edge pixel's gradient angle taken four times over (so that edges at
+    right angles agree) and weighted by its strength, on the window blurred by ``EDGE_BLUR_CELLS`` (a staircase's
+    steps average out). None where those angles agree less than ``MIN_COHERENCE`` (round clutter) or there are
+    no edges. Within 4.5 degrees on lines, corridors, Ls and Zs of walls at any angle to the grid and any
+    sub-cell offset (a line fit: 0.6 on a line, 27 on a Z)."""
+    r = int(math.ceil(radius_cells))
+    patch, y0, x0 = lethal_window(lethal, centre, r + 2)
+    if not patch.any() or patch.all():
+        return None
+    img = cv2.GaussianBlur(patch.astype(np.float32), (0, 0), EDGE_BLUR_CELLS, borderType=cv2.BORDER_REPLICATE)
+    gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE)
+    gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
+    yy, xx = np.mgrid[0:patch.shape[0], 0:patch.shape[1]]
+    inside = (yy + y0 - centre[0]) ** 2 + (xx + x0 - centre[1]) ** 2 <= radius_cells ** 2
+    weight = np.hypot(gx, gy) * inside
+    total = float(weight.sum())
+    if total <= 0:
+        return None
+    four = np.exp(4j * np.arctan2(gy, gx))
+    z = complex((weight * four).sum())
+    if abs(z) < MIN_COHERENCE * total:
+        return None
+    # again over the edges within REFINE_DEG of that (x4): a round jamb tip's arc, cut by the window, leant it
+    near = np.real(four * np.exp(-1j * np.angle(z))) >= math.cos(math.radians(4 * REFINE_DEG))
+    z = complex((weight * near * four).sum())
+    phi = np.angle(z) / 4 + math.pi / 2          # the gradient is normal to the wall
+    return np.array([math.sin(phi), math.cos(phi)])
+
+
+def _apart_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """How far apart two directions (dy, dx) are, modulo 90 degrees."""
+    d = math.degrees(math.atan2(a[0], a[1]) - math.atan2(b[0], b[1]))
+    return abs((d + 45.0) % 90.0 - 45.0)
 
 
 def _square_walls(lethal: np.ndarray, centre: np.ndarray, radius_cells: float) -> np.ndarray | None:
