@@ -5,9 +5,9 @@ width passed at both offsets, and the refusal times of the doors narrower than t
 
 What must hold: 0 collisions everywhere; every door narrower than the body plus twice the footprint padding
 (< 0.62 m) is never driven through and, where the planner let the explorer try it, its goal failed within 30 s;
-with scan2d, every door of 0.66 m or more is driven through (192 of 192 since the pinch band and the turn leads,
+with scan2d and with packets, every door of 0.66 m or more is driven through (192 of 192 since the pinch band and the turn leads,
 2026-12-25: 84 recoveries, 165 passes without one; the table's narrowest width is 0.66 m everywhere; with the Z
-door and its axis from the walls' edges, 256 of 256, 68 recoveries).
+door and its axis from the walls' edges, 256 of 256, 68 recoveries; with packets, 256 of 256, 43 recoveries).
 
     .venv/bin/python -m pytest -m slow tests/test_door_sweep.py
     DOOR_SWEEP_LAYOUTS=two_rooms DOOR_SWEEP_ANGLES=0,10 DOOR_SWEEP_WIDTHS=0.60,0.66 ...   (a part of it)
@@ -87,6 +87,5 @@ def test_the_door_sweep(tmp_path):
     assert not any(r["through"] for r in narrow)
     slow = [r for r in narrow if r["failed_goals"] and (r["refused_s"] == "" or r["refused_s"] > 30.0)]
     assert not slow, slow
-    if SENSOR == "scan2d":      # met on scan2d since 2026-12-25 (192 of 192); packets: reported (README)
-        missed = [r for r in rows if r["width_m"] >= 0.66 and not r["through"]]
-        assert not missed, missed
+    missed = [r for r in rows if r["width_m"] >= 0.66 and not r["through"]]     # packets too since 378287b
+    assert not missed, missed
