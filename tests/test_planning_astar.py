@@ -416,22 +416,28 @@ def _corner_door_scene() -> MapSnapshot:
     return make_snapshot(tri)
 
 
-@pytest.mark.parametrize("angle_deg", [0.0, 10.0, 27.0, 45.0, 63.0, 80.0])
-def test_the_axis_of_a_door_in_a_corner_comes_from_both_walls_at_any_angle(angle_deg):
-    """An L of walls (a door's wall and the side wall its jamb is flush with) is no single line, so the line fit
-    reads it as clutter; ``opening_axis`` then takes the walls' common square orientation, not the search's
-    staircase (18 degrees off on a corner door at 10 degrees)."""
+def _axis_error_deg(walls, angle_deg: float, lean_rad: float) -> float:
+    """``opening_axis`` on walls turned ``angle_deg`` to the grid, ``walls(along, across)`` giving the lethal
+    cells about (30, 30), from a search staircase leaning ``lean_rad`` off the true axis: the error in degrees."""
     from runtime.planning.opening_axis import opening_axis
     a = math.radians(angle_deg)
     yy, xx = np.mgrid[0:60, 0:60].astype(np.float64)
     along = (xx - 30) * math.cos(a) + (yy - 30) * math.sin(a)
     across = -(xx - 30) * math.sin(a) + (yy - 30) * math.cos(a)
-    lethal = ((np.abs(across + 7) < 6) & (along < 20)) | ((np.abs(along - 3) < 6) & (across > 0))
     t = np.arange(-8, 1)[:, None]
-    staircase = np.rint(30 + t * np.array([math.sin(a + 0.3), math.cos(a + 0.3)])).astype(np.float64)
-    axis = opening_axis(lethal, staircase, 16.0)
-    got = math.degrees(math.atan2(axis[0], axis[1]))
-    assert abs((got - angle_deg + 180) % 360 - 180) <= 2.0, got
+    staircase = np.rint(30 + t * np.array([math.sin(a + lean_rad), math.cos(a + lean_rad)])).astype(np.float64)
+    axis = opening_axis(walls(along, across), staircase, 16.0)
+    return abs((math.degrees(math.atan2(axis[0], axis[1])) - angle_deg + 180) % 360 - 180)
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 10.0, 27.0, 45.0, 63.0, 80.0])
+def test_the_axis_of_a_door_in_a_corner_comes_from_both_walls_at_any_angle(angle_deg):
+    """An L of walls (a door's wall and the side wall its jamb is flush with) is no single line, so the line fit
+    reads it as clutter; ``opening_axis`` then takes the walls' common square orientation, not the search's
+    staircase (18 degrees off on a corner door at 10 degrees)."""
+    def corner(along, across):
+        return ((np.abs(across + 7) < 6) & (along < 20)) | ((np.abs(along - 3) < 6) & (across > 0))
+    assert _axis_error_deg(corner, angle_deg, 0.3) <= 2.0
 
 
 @pytest.mark.parametrize("angle_deg", [0.0, 10.0, 27.0, 45.0, 63.0, 80.0])
@@ -439,14 +445,6 @@ def test_the_axis_of_a_z_door_follows_its_walls_not_their_offset(angle_deg):
     """A door whose side walls run off on opposite sides (a Z: he_e3fb5a6f's 0.70 m door): two parallel walls
     offset along their length. The line fit of their cells leaned 21 degrees across the door (a slanted lead-in,
     the robot stalled nose-in); the axis is the walls' direction."""
-    from runtime.planning.opening_axis import opening_axis
-    a = math.radians(angle_deg)
-    yy, xx = np.mgrid[0:60, 0:60].astype(np.float64)
-    along = (xx - 30) * math.cos(a) + (yy - 30) * math.sin(a)
-    across = -(xx - 30) * math.sin(a) + (yy - 30) * math.cos(a)
-    lethal = ((across > 7) & (along < 2)) | ((across < -7) & (along > -2))     # 0.7 m between, jambs 4 cells
-    t = np.arange(-8, 1)[:, None]
-    staircase = np.rint(30 + t * np.array([math.sin(a + 0.25), math.cos(a + 0.25)])).astype(np.float64)
-    axis = opening_axis(lethal, staircase, 16.0)
-    got = math.degrees(math.atan2(axis[0], axis[1]))
-    assert abs((got - angle_deg + 180) % 360 - 180) <= 2.0, got
+    def z_door(along, across):                  # 0.7 m between the walls, jambs 4 cells deep
+        return ((across > 7) & (along < 2)) | ((across < -7) & (along > -2))
+    assert _axis_error_deg(z_door, angle_deg, 0.25) <= 2.0

@@ -82,9 +82,8 @@ def door_cells(cells: np.ndarray, lethal: np.ndarray, cost: np.ndarray, keep_cos
     ``MIN_RUN_CELLS`` of their own (a tighter door keeps the extent its deep cells give, and its lead-in and entry
     with it): one or two deep cells, a wall's noise, took the whole door's lead-in and entry away (a 0.70 m corner
     door at 27 degrees / 2.5 cm with ``packets``: no turn lead until the robot stood in the door's mouth, diagonal
-    and boxed in, where the goal failed). Why two levels: a 0.58 m robot
-    needs an entry along the axis of a 0.70 m door too, but the ramp is that deep along every wall the path
-    skirts."""
+    and boxed in, where the goal failed). Why two levels: a 0.58 m robot needs an entry along the axis of a 0.70 m
+    door too, but the ramp is that deep along every wall the path skirts."""
     c = cost[cells[:, 0], cells[:, 1]]
     deep = c >= keep_cost
     door = deep.copy()
