@@ -321,7 +321,8 @@ class Autonomy:
         self._last_plan_s = now
         try:
             self.path = self.planner.plan(self.snapshot, (pose.x_m, pose.y_m), (self.goal.x_m, self.goal.y_m),
-                                          prefer_turns=self._turns, start_yaw_rad=pose.yaw_rad)
+                                          prefer_turns=self._turns, start_yaw_rad=pose.yaw_rad,
+                                          straight_in=self._recoveries_in_a_row == 0)
             self._turns = self.path.extra.get("turns", ())     # kept while a path uses them (planning/lead_in.py)
             self._goal_planned = True
             return not self._gap_refused(now, pose)

@@ -4,10 +4,13 @@ a straight tight run moved onto its opening's centre line (``centre_runs``, off:
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from drivers.sim.harness.lockstep import LockstepSim, RunSpec
+from drivers.sim.harness.runs import consistent, load_config
 from runtime.mapping.snapshot import FREE, OCCUPIED
 from runtime.planning import AStarPlanner, PlannerConfig, plan
 
@@ -15,6 +18,8 @@ from test_planning_astar import _corner_door_scene, _door_scene, _straight_befor
 
 TURNS = PlannerConfig(turn_leads=True, centre_runs=True)     # as the door sweeps ran them
 CENTRE = PlannerConfig(centre_runs=True)
+CORNER_DOOR_MAP = (Path(__file__).resolve().parent / "fixtures" / "maps" / "collisions"
+                   / "he_18ba005a3e803acdb2a601310c6bf99e.yaml")
 
 
 def _turn_lead(path, face_x: float = 2.0, axis_y: float = 0.85):
@@ -100,3 +105,33 @@ def test_on_by_default_and_off_a_corner_door_gets_the_long_straight_lead_in_and_
     path = plan(snap, (1.0, 3.0), (3.2, 0.85), PlannerConfig(turn_leads=False))
     assert _straight_before(path.xy_m, 2.0, 0.85, tol=0.03) >= 0.95
     assert path.extra["entries"] == () and path.extra["turns"] == ()
+
+
+def test_a_robot_lined_up_on_a_corner_doors_axis_drives_straight_in_instead_of_backing_to_a_turn_point():
+    """Half a metre before a corner door, 2.5 cm off its path's axis: heading in (within ``LINED_UP_DEG``) the path
+    runs straight to the door, no turn lead and no entry stop behind the robot; heading 7 degrees off, with no
+    heading given, or with ``straight_in`` off (what the autonomy asks after a recovery: the straight attempt
+    failed), the path still backs off to a turn point."""
+    snap = _corner_door_scene()
+    start, goal = (1.5, 0.90), (3.2, 0.85)
+    planner = AStarPlanner()
+    for yaw_deg in (0.0, 4.0):
+        path = planner.plan(snap, start, goal, start_yaw_rad=math.radians(yaw_deg))
+        assert path.extra["turns"] == () and path.extra["entries"] == ()
+        assert path.xy_m[1][0] > 1.85 and abs(path.xy_m[1][1] - 0.875) < 0.01      # straight on to the door
+    for yaw, straight_in in ((math.radians(7.0), True), (None, True), (0.0, False)):
+        path = planner.plan(snap, start, goal, start_yaw_rad=yaw, straight_in=straight_in)
+        (turn,) = path.extra["turns"]
+        assert turn[0] < 1.0 and path.xy_m[1][0] < 1.0                              # backs off to line up
+
+
+def test_frontier_scan2d_seed7_leaves_the_room_through_its_corner_door():
+    """he_18ba005a: a room entered through a 0.70 m door in its corner (35 degrees to the odom grid); leaving it,
+    the robot stood square on the door's axis 0.25 m from its jambs, and each plan sent it back 0.8 m to a turn
+    point: to and fro in the door's mouth from 21 s, five recoveries, the goal failed twice, coverage 0.563. Lined
+    up, it now drives straight out (done by 30 s when this was written, no recoveries)."""
+    settings, sim = consistent(*load_config(None), "scan2d")
+    spec = RunSpec(map_yaml=CORNER_DOOR_MAP, explorer="frontier", seed=7, max_sim_s=60.0)
+    result = LockstepSim(spec, settings, sim).run()
+    assert result.collisions == 0 and result.runtime.autonomy.recoveries <= 1
+    assert result.curve[-1][1] >= 0.95

@@ -148,21 +148,26 @@ class AStarPlanner:
 
     def plan(self, snapshot: MapSnapshot, start_xy: tuple[float, float], goal_xy: tuple[float, float], *,
              expired: Callable[[], bool] | None = None, prefer_turns: tuple = (),
-             start_yaw_rad: float | None = None) -> Path:
+             start_yaw_rad: float | None = None, straight_in: bool = True) -> Path:
         """Shortest cost-weighted path from ``start_xy`` to ``goal_xy`` (odom metres) on ``snapshot``.
         ``prefer_turns``: a previous path's ``extra["turns"]`` (lead_in.py's turn leads, kept where they still
         serve); the path's own are in its ``extra["turns"]`` ((turn x, y, merge x, y), metres). With
         ``start_yaw_rad`` (the robot's heading) and ``heading_lead_m`` > 0, a start where the robot cannot turn
-        may begin with a straight run along the heading (heading_start.py; ``extra["heading_lead"]``: its end)."""
-        path = self._plan(snapshot, start_xy, goal_xy, expired, prefer_turns)
+        may begin with a straight run along the heading (heading_start.py; ``extra["heading_lead"]``: its end).
+        With the heading, a robot lined up on a turn-lead door's axis drives straight in (lead_in.py's
+        ``_lined_up``) unless ``straight_in`` is False (the autonomy's choice after a recovery: that attempt failed,
+        and the next comes in from the turn point)."""
+        path = self._plan(snapshot, start_xy, goal_xy, expired, prefer_turns,
+                          start_yaw_rad if straight_in else None)
         if start_yaw_rad is None or self.config.heading_lead_m <= 0 or path.extra["turns"]:
             return path              # a turn lead backs off to its own turn point on purpose (lead_in.py)
         if not heading_start.wants_lead(snapshot.cost, snapshot.geometry, start_xy, float(start_yaw_rad), path.xy_m):
             return path
-        return self._heading_led(snapshot, start_xy, goal_xy, float(start_yaw_rad), expired, prefer_turns, path)
+        return self._heading_led(snapshot, start_xy, goal_xy, float(start_yaw_rad), expired, prefer_turns, path,
+                                 straight_in)
 
     def _heading_led(self, snapshot: MapSnapshot, start_xy, goal_xy, yaw: float, expired, prefer_turns: tuple,
-                     plain: Path) -> Path:
+                     plain: Path, straight_in: bool = True) -> Path:
         """``plain`` with a straight run ahead or back first (heading_start.py): the shorter whole path of the two
         directions that have a lead point and a path on from it; ``plain`` where neither has."""
         lethal, cost = _arrays(snapshot)
@@ -170,7 +175,7 @@ class AStarPlanner:
         for point in heading_start.lead_points(lethal, cost, self._lut, snapshot.geometry, start_xy, yaw,
                                                self.config.heading_lead_m):
             try:
-                rest = self._plan(snapshot, point, goal_xy, expired, prefer_turns)
+                rest = self._plan(snapshot, point, goal_xy, expired, prefer_turns, yaw if straight_in else None)
             except PlanningFailure:
                 continue
             total = math.hypot(point[0] - start_xy[0], point[1] - start_xy[1]) + rest.extra["length_m"]
@@ -186,7 +191,7 @@ class AStarPlanner:
         return Path(stamp_s=rest.stamp_s, xy_m=xy, extra=extra)
 
     def _plan(self, snapshot: MapSnapshot, start_xy: tuple[float, float], goal_xy: tuple[float, float],
-              expired: Callable[[], bool] | None, prefer_turns: tuple) -> Path:
+              expired: Callable[[], bool] | None, prefer_turns: tuple, start_yaw_rad: float | None = None) -> Path:
         config, lut, geo = self.config, self._lut, snapshot.geometry
         lethal, cost = _arrays(snapshot)
         start_xy = (float(start_xy[0]), float(start_xy[1]))
@@ -220,7 +225,8 @@ class AStarPlanner:
             vertices, entries = lead_ins_and_entries(path_cells[kept], tight[kept], lethal, cost, lut,
                                                      config.lead_in_m, geo.resolution_m,
                                                      prefer_turns=tuple(cells_of) if config.turn_leads else None,
-                                                     turns_out=turns, centre=config.centre_runs)
+                                                     turns_out=turns, centre=config.centre_runs,
+                                                     start=_start_cells(geo, start_xy, start_yaw_rad))
         path = _to_path(snapshot, vertices, len(path_cells), start_xy, goal_xy, search, s_cell != search_start)
         path.extra["entries"] = tuple((*_to_xy(geo, p), math.atan2(a[0], a[1])) for p, a in entries)
         path.extra["turns"] = tuple((*_to_xy(geo, t), *_to_xy(geo, m)) for t, m in turns)
@@ -241,6 +247,14 @@ class AStarPlanner:
         if outcome == kernels.EXHAUSTED:
             raise NoPathFound(f"no path from {cells['start_cell']} to {cells['goal_cell']} "
                               f"({search.expansions} cells searched)", expansions=search.expansions, **cells)
+
+
+def _start_cells(geo, start_xy, yaw_rad: float | None) -> tuple[np.ndarray, np.ndarray] | None:
+    """The robot's position (float cells) and heading (a unit vector, iy, ix) for lead_in.py; None without a
+    heading."""
+    if yaw_rad is None:
+        return None
+    return _to_cell_xy(geo, *start_xy), np.array([math.sin(yaw_rad), math.cos(yaw_rad)])
 
 
 def _to_cell_xy(geo, x_m: float, y_m: float) -> np.ndarray:

@@ -39,9 +39,14 @@ past a turn point (control/passage.py), ``turn_leads`` alone passes all 192 door
 the narrowest 0.66 m at every angle (without the entry's merge heading: 191, 115; flags off: 181, 222; before the
 pinch band: 180, 172, corner 0.68/0.72/0.70/0.68); with ``centre_runs`` too (before the merge heading) 190 with 101
 recoveries, but ``centre_runs`` made a 0.66 m side door at 10 degrees / 2.5 cm (a CI scene) take 99.5 s and 11
-recoveries instead of 17.5 s and none: it stays off. Still open with ``turn_leads``: plans with and without the turn
-point can alternate while the robot stands on the axis already (a 0.70 m corner door at 45 degrees / 2.5 cm: one
-recovery before the door).
+recoveries instead of 17.5 s and none: it stays off. A robot already lined up on such an axis -- within
+``LINED_UP_CELLS`` of it, heading in within ``LINED_UP_DEG``, given the heading (``start``) -- gets no turn lead and
+drives straight in (``_lined_up``): the path backed it off to its turn point from 0.25 m before a corner door,
+plans with and without the turn point alternated, and it went to and fro in the door's mouth for 50 s
+(he_18ba005a). The autonomy gives the heading for this only until a recovery (``AStarPlanner.plan``'s
+``straight_in``): a straight attempt that stalled is not repeated from the same place, the next comes in from the
+turn point. Without the heading (a rule on the position alone, two cells; 66ea9b4) the door sweep lost 0.66 m at 0
+degrees: the robot, 5-7 cm off the axis and askew, kept no room to line up.
 
 Each tight run's entry (``lead_ins_and_entries``: that point, or the point ``lead_m`` out on the axis where the path
 is on it already, and the axis; a turn's point and its heading onto the axis) is where the controller stops and
@@ -68,6 +73,8 @@ TURN_ANGLES_DEG = (10.0, 15.0, 20.0)     # ... the angles at which it meets the 
 TURN_MARGIN_CELLS = 1.0     # ... and its turn point this far beyond the first cell of cost 0 beside the axis
 KEEP_TURN_CELLS = 2.0       # a previous path's turn is kept while its merge point lies this near the axis
 TURN_LANE_CELLS = 2.0       # a path starting this near a turn's way onto the axis goes on to the merge point
+LINED_UP_DEG = 5.0          # a robot on an opening's axis (within LINED_UP_CELLS) heading in this near it ...
+LINED_UP_CELLS = 1.0        # ... drives straight in (5 degrees: 0.63 m of a 0.66 m door's width for the 0.58 m body)
 CLEARANCE_CAP_CELLS = 4.0   # ... farther than this (0.2 m at 5 cm: ~0.5 m from a wall, where the robot may
                             # turn in place) counts the same: a longer lead is a longer path
 
@@ -145,8 +152,25 @@ def _on_axis_until(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, 
     return k
 
 
+def _lined_up(vertices: np.ndarray, end: int, axis: np.ndarray, start: tuple | None, lethal, cost, lut,
+              max_mult: float) -> bool:
+    """Whether the robot (``start``: its position, float cells, and heading, a unit vector) stands on the opening's
+    axis before it (within ``LINED_UP_CELLS``), heads in within ``LINED_UP_DEG`` of it, and the way straight to the
+    opening is clear: a turn lead there sent the robot backing 0.8 m to its turn point and forward again, to and
+    fro in the door's mouth for 50 s (he_18ba005a: a corner door at 35 degrees to the grid, the robot 0.25 m from
+    its jambs, square on)."""
+    if start is None:
+        return False
+    position, heading = start
+    rel = position - vertices[end]
+    return (float(rel @ axis) > 0 and abs(float(rel[0] * axis[1] - rel[1] * axis[0])) <= LINED_UP_CELLS
+            and float(heading @ -axis) >= math.cos(math.radians(LINED_UP_DEG))
+            and _clear(lethal, cost, lut, vertices[0], vertices[end], max_mult))
+
+
 def _lead(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, lead_cells: float, lethal, cost, lut,
-          max_mult: float, prefer: tuple | None = ()) -> tuple[int, int, np.ndarray] | None:
+          max_mult: float, prefer: tuple | None = (), start: tuple | None = None
+          ) -> tuple[int, int, np.ndarray] | None:
     """A replacement (lo, hi, point): the vertices strictly between the opening's ``end`` and the first vertex at
     least the lead length out along the axis (``step`` gives the side) become the lead point, when the path's own
     stretch on the axis is shorter than the lead and both new segments are clear (which length: the docstring
@@ -157,14 +181,18 @@ def _lead(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, lead_cell
         return None                                     # the path's end itself is on the axis
     if float(np.dot(vertices[k] - vertices[end], axis)) >= 0.9 * lead_cells:
         return None                                     # already straight for long enough
+    e = vertices[end]
+    lengths = np.arange(LEAD_RANGE[0] * lead_cells, LEAD_RANGE[1] * lead_cells + 1e-9, 1.0)
+    no_turn_room = all(_cost_at(cost, e + axis * length) > 0 for length in lengths)
+    if step < 0 and prefer is not None and no_turn_room and \
+            _lined_up(vertices, end, axis, start, lethal, cost, lut, max_mult):
+        return 1, end, np.zeros((0, 2))                 # on the axis, heading in: straight on, no turn lead
     if step < 0 and prefer is not None:          # None: no turn leads (PlannerConfig.turn_leads)
         kept = _kept_turn(vertices, end, axis, lead_cells, lethal, cost, lut, max_mult, prefer)
         if kept is not None:
             return kept
-    e = vertices[end]
     near_lethal = lethal_near(lethal, e, LEAD_RANGE[1] * lead_cells + CLEARANCE_CAP_CELLS + 2)
     best = None                         # ((cost, -clearance, |length - lead|), lo, hi, p)
-    lengths = np.arange(LEAD_RANGE[0] * lead_cells, LEAD_RANGE[1] * lead_cells + 1e-9, 1.0)
     for length in lengths:
         found = _lead_at(vertices, end, step, axis, length, lethal, cost, lut, max_mult)
         if found is not None:
@@ -172,8 +200,7 @@ def _lead(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, lead_cell
             rank = (p_cost, -_clearance(near_lethal, p, CLEARANCE_CAP_CELLS), abs(length - lead_cells))
             if best is None or rank < best[0]:
                 best = (rank, lo, hi, p)
-    if step < 0 and prefer is not None and (best is None or best[0][0] > 0) and \
-            all(_cost_at(cost, e + axis * length) > 0 for length in lengths):
+    if step < 0 and prefer is not None and (best is None or best[0][0] > 0) and no_turn_room:
         # no point in the usual range where the robot may turn in place (whether or not the robot is nearer the
         # door than that range): a door beside a wall that runs on along its axis (a jamb flush with a room's
         # side wall). A turn point beside the axis, merging onto it at a shallow angle ...
@@ -373,15 +400,16 @@ def add_lead_ins(vertices: np.ndarray, tight: np.ndarray, lethal: np.ndarray, co
 
 def lead_ins_and_entries(vertices: np.ndarray, tight: np.ndarray, lethal: np.ndarray, cost: np.ndarray,
                          lut: np.ndarray, lead_m: float, resolution_m: float, axis_cells: int = 6,
-                         prefer_turns: tuple | None = None, turns_out: list | None = None, centre: bool = False
-                         ) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+                         prefer_turns: tuple | None = None, turns_out: list | None = None, centre: bool = False,
+                         start: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
     """``add_lead_ins``'s vertices, and the entries: per tight run, (point, axis) in cell coordinates, the point
     ``lead_m`` out before the opening on its axis (the lead-in point where one was added) and the axis pointing
     into the opening. The controller stops there and turns onto the axis before it drives in
     (control/entry.py). ``prefer_turns``: the previous path's turn leads, (turn point, merge point) in cell
     coordinates, kept where they still serve (``_kept_turn``), None (the default) for no turn leads at all; the
     turn leads used are appended to ``turns_out``. ``centre``: straight tight runs onto their centre lines first
-    (``_centre_run``)."""
+    (``_centre_run``). ``start``: the robot at the path's start, its position (float cells) and heading (a unit vector,
+    iy, ix); with it a robot already lined up on a turn-lead opening's axis drives straight in (``_lined_up``)."""
     out = vertices.astype(np.float64)
     runs = [r for r in _tight_runs(tight) if r[1] - r[0] >= MIN_RUN_CELLS - 1]
     if lead_m <= 0 or len(vertices) < 3 or not runs:
@@ -400,16 +428,19 @@ def lead_ins_and_entries(vertices: np.ndarray, tight: np.ndarray, lethal: np.nda
             _centre_run(out, first, last, on, lethal, cost, lut, max_mult)
         axes.append((back, on))
     for (first, last), (back, on) in zip(runs, axes):
-        lead_in = _lead(out, first, -1, back, lead_cells, lethal, cost, lut, max_mult, prefer_turns)
-        point, into = (lead_in[2] if lead_in is not None else out[first] + back * lead_cells), -back
+        lead_in = _lead(out, first, -1, back, lead_cells, lethal, cost, lut, max_mult, prefer_turns,
+                        start if first == runs[0][0] else None)
+        led = lead_in is not None and len(lead_in[2]) > 0
+        point, into = (lead_in[2] if led else out[first] + back * lead_cells), -back
         if point.ndim == 2 and len(point) == 1:      # on the way from a turn point: the merge point, no entry
             point = point[0]
         elif point.ndim == 2:                # a turn lead: the entry is its turn point, towards the merge point
             if turns_out is not None:
                 turns_out.append((point[0].copy(), point[1].copy()))
             point, into = point[0], (point[1] - point[0]) / float(np.hypot(*(point[1] - point[0])))
-        if _cost_at(cost, point) == 0:       # the robot may turn in place there (cost 0: beyond the circumscribed
-            entries.append((point, into))   # radius); elsewhere a stop to turn is a stop to stall
+        if _cost_at(cost, point) == 0 and (led or lead_in is None):   # the robot may turn in place there (cost 0:
+            entries.append((point, into))   # beyond the circumscribed radius); elsewhere a stop to turn is a stop
+                                            # to stall. Lined up (an empty lead): no stop, it lies behind the robot
         for edit in (lead_in, _lead(out, last, +1, on, lead_cells, lethal, cost, lut, max_mult)):
             if edit is not None and (not edits or edit[0] > edits[-1][1]):    # keeps the last one's end vertex
                 edits.append(edit)
