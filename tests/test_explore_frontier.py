@@ -1,6 +1,8 @@
 """Ours: frontier cells, Algorithm 1, the rescue's greedy path-cost choice, blacklist, hysteresis, termination."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
@@ -266,17 +268,17 @@ def test_a_frontier_behind_an_opening_narrower_than_the_robot_is_reached_from_it
 
 
 def test_viewpoints_see_their_frontier_through_no_wall():
-    from runtime.explore.frontier_cells import snap_to_reach
+    from runtime.explore.frontier_cells import NO_AVOID, snap_to_reach
     tri = grid(100, 120, OCCUPIED)
     tri[5:95, 5:115] = FREE
     tri[5:60, 60:62] = OCCUPIED                                   # a thin wall (the way round is at the top) ...
     tri[20:40, 62:70] = UNKNOWN                                   # ... with unknown right behind it
     snap = snapshot(tri, (1.0, 1.0))
     cells = np.array([[30, 62]], np.int32)                        # an unknown-side cell hugging the wall
-    out, path = snap_to_reach(cells, snap.reach_m, snap.tri, snap.cost, 40)
+    out, path = snap_to_reach(cells, snap.reach_m, snap.tri, snap.cost, 40, NO_AVOID, 0.0)
     assert out[0, 1] >= 70 and np.isfinite(path[0])              # on its own side, not 0.5 m away through the wall
     assert snap.cost[out[0, 0], out[0, 1]] == 0                   # and clear of the cost ramp
-    out, path = snap_to_reach(cells, snap.reach_m, snap.tri, snap.cost, 5)
+    out, path = snap_to_reach(cells, snap.reach_m, snap.tri, snap.cost, 5, NO_AVOID, 0.0)
     assert out[0, 0] == -1 and np.isinf(path[0])                  # nothing that sees it within 0.25 m
 
 
@@ -327,3 +329,57 @@ def test_a_corridor_too_narrow_for_a_passable_frontier_is_explored_once_the_rest
     e.report(second, "failed")
     done = e.step(snap, 0.2, 0.0)
     assert isinstance(done, Done) and done.reason == "all_blacklisted"
+
+
+def _pocket_behind_a_slot() -> np.ndarray:
+    """A room whose right wall has a 0.45 m slot (narrower than the robot) into an unseen pocket: its frontier
+    is looked at from the room (the fallback base), never stood at."""
+    tri = grid(100, 120, OCCUPIED)
+    tri[5:95, 5:115] = FREE
+    tri[5:95, 60:64] = OCCUPIED
+    tri[40:49, 60:64] = FREE                                      # the slot, 9 cells
+    tri[20:70, 64:90] = UNKNOWN                                   # the pocket behind it
+    return tri
+
+
+def test_a_view_point_is_placed_nowhere_near_a_given_point():
+    from runtime.explore.frontier_cells import NO_AVOID, snap_to_reach
+    snap = snapshot(_pocket_behind_a_slot(), (1.5, 2.2))
+    cells = np.array([[44, 63]], np.int32)                        # the slot's last cell, beside the pocket
+    first, path = snap_to_reach(cells, snap.reach_m, snap.tri, snap.cost, 40, NO_AVOID, 0.0)
+    assert first[0, 0] >= 0 and np.isfinite(path[0])
+    again, path = snap_to_reach(cells, snap.reach_m, snap.tri, snap.cost, 40, first.astype(float), 100.0)
+    assert again[0, 0] >= 0 and np.isfinite(path[0])
+    assert np.hypot(*(again[0] - first[0]).astype(float)) > 10.0  # outside the 10-cell circle
+    everywhere, path = snap_to_reach(cells, snap.reach_m, snap.tri, snap.cost, 40, first.astype(float), 1e6)
+    assert everywhere[0, 0] == -1 and np.isinf(path[0])
+
+
+def test_a_pocket_still_unseen_from_a_reached_view_point_is_looked_at_from_another():
+    """dm_train_484_c14 and he_1605d751: the robot stood at the view point of a pocket behind an opening narrower
+    than itself, saw part of it, and the run ended ``all_blacklisted`` with the rest unseen (the cluster's one
+    view point was visited). Now the next view point lies outside the visited circle."""
+    snap = snapshot(_pocket_behind_a_slot(), (1.5, 2.2))
+    e = FrontierExplorer()
+    first = e.step(snap, 0.0, 0.0)
+    assert isinstance(first, Goal) and first.x_m < 3.0            # in the room, looking through the slot
+    e.report(first, "reached")
+    second = e.step(snap, 0.1, 0.0)
+    assert isinstance(second, Goal), second
+    assert np.hypot(second.x_m - first.x_m, second.y_m - first.y_m) > e._cfg.visited_radius_m
+    assert second.x_m < 3.0
+
+
+def test_frontier_scan2d_seed7_looks_into_a_slot_from_one_place_after_another():
+    """dm_train_484_c14: a 0.35 m slot 3.7 m long runs on from a room's corner, flush with its wall, seen only
+    along its length from its mouth. The one view point of its frontier was reached and visited, the run ended
+    ``all_blacklisted`` at 0.943 (of 0.987 observable). Now each next view point lies outside the visited circles,
+    along the wall, each seeing deeper: 0.950 (when this was written) by 32 s."""
+    from drivers.sim.harness.lockstep import LockstepSim, RunSpec
+    from drivers.sim.harness.runs import consistent, load_config
+    slot_map = Path(__file__).resolve().parent / "fixtures" / "maps" / "collisions" / "dm_train_484_c14.yaml"
+    settings, sim = consistent(*load_config(None), "scan2d")
+    result = LockstepSim(RunSpec(map_yaml=slot_map, explorer="frontier", seed=7, max_sim_s=60.0), settings,
+                         sim).run()
+    assert result.collisions == 0
+    assert result.curve[-1][1] >= 0.95

@@ -102,14 +102,15 @@ def test_frontier_scan2d_seed7_drives_out_of_the_gap_instead_of_stalling_in_it()
     """Stalled from 33 s to 111 s (ten recoveries, 4.5 m from its goal), coverage 0.924; the nearest explorer too
     (0.928). Now two recoveries are left, at 10 s and 26 s, and none after: the second at the gap (a corner door),
     since a wall's one or two deep cells no longer take its turn lead away (lead_in.MIN_RUN_CELLS), and the
-    robot, beside the wall, must first reach the turn point 0.4 m to its side."""
+    robot, beside the wall, must first reach the turn point 0.4 m to its side. The room seen through a 0.62 m gap
+    at the end is looked at from a second view point now (the first was visited; rescue.py): 0.944 -> 0.954."""
     settings, sim = consistent(*load_config(None), "scan2d")
     spec = RunSpec(map_yaml=GAP_MAP, explorer="frontier", seed=7, max_sim_s=120.0)
     result = LockstepSim(spec, settings, sim).run()
     recoveries = [e for e in result.runtime.events if e.kind == "recovery"]
     assert len(recoveries) <= 2 and result.collisions == 0
     assert all(e.stamp_s < 30.0 for e in recoveries)
-    assert result.curve[-1][1] >= 0.94
+    assert result.curve[-1][1] >= 0.95
 
 
 def test_a_path_with_a_turn_lead_gets_no_heading_lead():

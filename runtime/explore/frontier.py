@@ -128,11 +128,12 @@ class FrontierExplorer:
         blacklisted, visited or rejected): a corridor narrower than about 0.9 m leaves a passable channel whose
         end is a frontier of under ``min_group_m`` once the opening has thinned it (he_e3fb5a6f: 4 cells; 13
         raw), so the first stage alone ended exploration ``all_blacklisted`` at 58 % with that corridor open."""
-        yield rescue(snapshot, self._cfg)
+        visited = self.visited.points_xy_m              # no view point where one was reached (rescue.py)
+        yield rescue(snapshot, self._cfg, visited_xy_m=visited)
         if self._cfg.denoise_cells > 1:
-            yield rescue(snapshot, self._raw)                    # thin frontiers the opening removed
-        if self._cfg.narrow_fallback:
-            yield rescue(snapshot, self._cfg, base="free")       # pockets behind openings narrower than the robot
+            yield rescue(snapshot, self._raw, visited_xy_m=visited)         # thin frontiers the opening removed
+        if self._cfg.narrow_fallback:       # pockets behind openings narrower than the robot
+            yield rescue(snapshot, self._cfg, base="free", visited_xy_m=visited)
 
     def _choose(self, snapshot: MapSnapshot, result: RescueResult, view: dict, skipped: np.ndarray, best: int,
                 best_xy: tuple[float, float], now_s: float, keep_allowed: bool) -> Goal | None:

@@ -132,11 +132,13 @@ def _line_clear(tri, y0, x0, y1, x1):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def snap_to_reach(cells, reach, tri, cost, radius_cells):  # pragma: no cover - compiled
+def snap_to_reach(cells, reach, tri, cost, radius_cells, avoid, avoid_r2):  # pragma: no cover - compiled
     """For each (iy, ix): the nearest cell within ``radius_cells`` (Euclidean, in cells) with a finite ``reach``
     and a clear line of sight to it, preferring cells clear of the cost ramp (``cost`` 0: the robot can turn
-    there in any orientation) over cells inside it. Returns (cells (K, 2) int32, -1 where none; path distances,
-    inf where none). Searched ring by ring, so a cell next to the reachable space costs little."""
+    there in any orientation) over cells inside it, and none within ``avoid_r2`` (squared cells) of a point of
+    ``avoid`` ((A, 2) float cell coordinates iy, ix: view points the robot stood at already, whose frontier is
+    still there -- another one may see past what that one saw). Returns (cells (K, 2) int32, -1 where none; path
+    distances, inf where none). Searched ring by ring, so a cell next to the reachable space costs little."""
     h, w = reach.shape
     k = cells.shape[0]
     out = np.full((k, 2), -1, dtype=np.int32)
@@ -158,7 +160,7 @@ def snap_to_reach(cells, reach, tri, cost, radius_cells):  # pragma: no cover - 
                         continue
                     kind = 0 if cost[y, x] == 0 else 1
                     d = (y - cy) ** 2 + (x - cx) ** 2
-                    if d < best[kind] and _line_clear(tri, cy, cx, y, x):
+                    if d < best[kind] and not _near_any(avoid, avoid_r2, y, x) and _line_clear(tri, cy, cx, y, x):
                         best[kind] = d
                         where[kind, 0] = y
                         where[kind, 1] = x
@@ -168,6 +170,27 @@ def snap_to_reach(cells, reach, tri, cost, radius_cells):  # pragma: no cover - 
             out[j, 1] = where[kind, 1]
             path[j] = reach[where[kind, 0], where[kind, 1]]
     return out, path
+
+
+@numba.njit(cache=True, nogil=True)
+def _near_any(points, r2, y, x):  # pragma: no cover - compiled
+    """Whether cell (y, x) lies within sqrt(r2) cells of any of ``points`` ((A, 2) float, iy, ix)."""
+    for i in range(points.shape[0]):
+        if (points[i, 0] - y) ** 2 + (points[i, 1] - x) ** 2 <= r2:
+            return True
+    return False
+
+
+def avoid_cells(geo, points_xy_m: np.ndarray, radius_m: float) -> tuple[np.ndarray, float]:
+    """``snap_to_reach``'s ``avoid`` and ``avoid_r2`` for points in metres (the explorers' visited goals)."""
+    pts = np.asarray(points_xy_m, dtype=np.float64).reshape(-1, 2)
+    out = np.empty((pts.shape[0], 2))
+    out[:, 0] = (pts[:, 1] - geo.origin_y_m) / geo.resolution_m - 0.5
+    out[:, 1] = (pts[:, 0] - geo.origin_x_m) / geo.resolution_m - 0.5
+    return out, float((radius_m / geo.resolution_m) ** 2)
+
+
+NO_AVOID = np.zeros((0, 2))
 
 
 @numba.njit(cache=True, nogil=True)

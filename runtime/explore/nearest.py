@@ -30,17 +30,19 @@ from ..messages import Done, Goal
 from .base import Considered, check_outcome
 from .blacklist import RadiusBlacklist
 from .config import ExploreConfig
-from .frontier_cells import anything_reachable, frontier_groups, snap_to_reach
+from .frontier_cells import NO_AVOID, anything_reachable, avoid_cells, frontier_groups, snap_to_reach
 from .goal_adapter import GoalAdapter
 from .termination import TerminationMonitor
 
 NAME = "nearest"
 
 
-def region_table(snapshot: MapSnapshot, cells: np.ndarray, labels: np.ndarray, n_regions: int, snap_cells: int
+def region_table(snapshot: MapSnapshot, cells: np.ndarray, labels: np.ndarray, n_regions: int, snap_cells: int,
+                 avoid: tuple[np.ndarray, float] = (NO_AVOID, 0.0)
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per region: path distance, centroid (m), the index of its cell nearest the centroid and of its cell
-    with the shortest path; per cell: the reachable cell it snaps to (-1 where none)."""
+    with the shortest path; per cell: the reachable cell it snaps to (-1 where none; none within ``avoid``,
+    ``snap_to_reach``'s points and squared radius in cells: the visited goals)."""
     geo = snapshot.geometry
     if n_regions == 0:
         none = np.zeros(0, np.int64)
@@ -48,7 +50,7 @@ def region_table(snapshot: MapSnapshot, cells: np.ndarray, labels: np.ndarray, n
     xy = np.empty((cells.shape[0], 2))
     xy[:, 0] = geo.origin_x_m + (cells[:, 1] + 0.5) * geo.resolution_m
     xy[:, 1] = geo.origin_y_m + (cells[:, 0] + 0.5) * geo.resolution_m
-    snapped, path = snap_to_reach(cells, snapshot.reach_m, snapshot.tri, snapshot.cost, snap_cells)
+    snapped, path = snap_to_reach(cells, snapshot.reach_m, snapshot.tri, snapshot.cost, snap_cells, *avoid)
     dist = np.full(n_regions, np.inf)
     np.minimum.at(dist, labels, path)
     count = np.bincount(labels, minlength=n_regions)
@@ -107,9 +109,10 @@ class NearestExplorer:
         min_cells = max(1, int(math.ceil(self._cfg.min_region_m / res - 1e-9)))
         snap_cells = int(math.floor(self.config.adapter.snap_radius_m / res + 1e-9))
         excluded = None                    # the first base with accessible regions, all excluded
+        avoid = avoid_cells(snapshot.geometry, self.visited.points_xy_m, self._cfg.visited_radius_m)
         for base in ("passable", "free") if self._cfg.narrow_fallback else ("passable",):
             cells, labels, sizes = frontier_groups(snapshot, 0, min_cells, base, self._cfg.wall_gap_cells)
-            table = region_table(snapshot, cells, labels, sizes.shape[0], snap_cells)
+            table = region_table(snapshot, cells, labels, sizes.shape[0], snap_cells, avoid)
             if not np.isfinite(table[0]).any():
                 continue
             chosen, goals, skipped = self._nearest_usable(snapshot, cells, table)

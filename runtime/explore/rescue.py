@@ -35,7 +35,7 @@ import numpy as np
 
 from ..mapping.snapshot import MapSnapshot
 from .config import FrontierConfig
-from .frontier_cells import _flood_groups, anything_reachable, frontier_crop, snap_to_reach
+from .frontier_cells import NO_AVOID, _flood_groups, anything_reachable, avoid_cells, frontier_crop, snap_to_reach
 from .meanshift import mean_shift_core, nearest_centre
 
 
@@ -144,7 +144,7 @@ def _cell_bin_seeds(cells, res, ox, oy, bin_size):  # pragma: no cover - compile
 
 @numba.njit(cache=True, nogil=True)
 def _clusters(crop, found, y0, x0, min_cells, block, res, ox, oy, bandwidth, max_iter, merge, reach, tri, cost,
-              gain_weight, view_cells):  # pragma: no cover - compiled
+              gain_weight, view_cells, avoid, avoid_r2):  # pragma: no cover - compiled
     """Everything after the mask, in one compiled call: groups, per-group downsampling, bin seeds, Mean-Shift,
     cluster sizes, candidate cells (snapped onto the reachable grid), path distances and costs."""
     cells, labels, sizes = _flood_groups(crop, found, min_cells)
@@ -167,7 +167,7 @@ def _clusters(crop, found, y0, x0, min_cells, block, res, ox, oy, bandwidth, max
     for j in range(k):                                          # ... and its cell nearest the block's mean
         near[j, 0] = cells[rep[closest[j]], 0]
         near[j, 1] = cells[rep[closest[j]], 1]
-    goal_cells, path = snap_to_reach(near, reach, tri, cost, view_cells)
+    goal_cells, path = snap_to_reach(near, reach, tri, cost, view_cells, avoid, avoid_r2)
     goals = np.full((k, 2), np.nan)
     for j in range(k):
         if goal_cells[j, 0] >= 0:
@@ -176,11 +176,14 @@ def _clusters(crop, found, y0, x0, min_cells, block, res, ox, oy, bandwidth, max
     return cells, labels, sizes, pts, wts, centres, goal_cells, goals, path, size_m, path - gain_weight * size_m
 
 
-def rescue(snapshot: MapSnapshot, config: FrontierConfig | None = None, base: str = "passable") -> RescueResult:
+def rescue(snapshot: MapSnapshot, config: FrontierConfig | None = None, base: str = "passable",
+           visited_xy_m: np.ndarray | None = None) -> RescueResult:
     """Candidates for the next goal, cheapest first; unreachable ones (no reachable cell that sees their
     frontier within ``view_radius_m``) last with an infinite cost. ``base``: frontier cells on the inflated grid
-    (``"passable"``) or, as the fallback, on every free cell (``"free"``; see frontier_cells.py). Blacklists and
-    hysteresis are the explorer's business."""
+    (``"passable"``) or, as the fallback, on every free cell (``"free"``; see frontier_cells.py).
+    ``visited_xy_m``: goals reached already; no view point is placed within ``visited_radius_m`` of one (a
+    frontier still there was not seen from it, and may be from another place). Blacklists and hysteresis are the
+    explorer's business."""
     cfg = config or FrontierConfig()
     geo = snapshot.geometry
     res = geo.resolution_m
@@ -195,10 +198,17 @@ def rescue(snapshot: MapSnapshot, config: FrontierConfig | None = None, base: st
     (cells, labels, sizes, pts, wts, centres, goal_cells, goals, path, size_m, cost) = _clusters(
         crop, found.reshape(-1, 2), y0, x0, min_cells, block, res, geo.origin_x_m, geo.origin_y_m,
         float(cfg.bandwidth_m), int(cfg.max_iter), float(cfg.merge_m), snapshot.reach_m, snapshot.tri,
-        snapshot.cost, float(cfg.gain_weight), int(math.floor(cfg.view_radius_m / res + 1e-9)))
+        snapshot.cost, float(cfg.gain_weight), int(math.floor(cfg.view_radius_m / res + 1e-9)),
+        *_avoid(geo, visited_xy_m, cfg.visited_radius_m))
     any_reachable = bool(np.isfinite(path).any()) or anything_reachable(snapshot)
     return RescueResult(cells, labels, int(sizes.shape[0]), pts, wts, centres, goal_cells, goals, path, size_m,
                         cost, np.argsort(cost, kind="stable"), any_reachable, base)
+
+
+def _avoid(geo, visited_xy_m: np.ndarray | None, radius_m: float) -> tuple[np.ndarray, float]:
+    if visited_xy_m is None or len(visited_xy_m) == 0:
+        return NO_AVOID, 0.0
+    return avoid_cells(geo, visited_xy_m, radius_m)
 
 
 def _empty(cells: np.ndarray, labels: np.ndarray, n_groups: int, any_reachable: bool, base: str) -> RescueResult:
