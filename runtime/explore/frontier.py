@@ -11,6 +11,9 @@ real robot needs around it.
   within ``blacklist_radius_m``. A ``preempted`` goal is never a failure. A ``reached`` goal marks its
   surroundings visited (``visited_radius_m``): a frontier still there is a pocket the sensor cannot see from
   where the robot stood (e.g. inside the 0.3 m minimum range), and choosing it again would loop without moving.
+  Its next view point, if any, lies outside every visited circle (``rescue(visited_xy_m=...)``): a pocket behind a
+  narrow opening, partly seen from one place, is looked at from another (dm_train_484_c14's slot: three places
+  along the wall, each seeing deeper; it had ended ``all_blacklisted`` at the first).
 - Hysteresis: between reports the goal is re-checked every ``replan_period_s``; it is kept while frontier cells
   remain within ``goal_valid_m`` of the cluster centre it was chosen for (its frontier is not explored yet) and
   no candidate is cheaper by more than ``hysteresis_m``. A report (reached / failed / preempted) replans at once.

@@ -401,7 +401,8 @@ def add_lead_ins(vertices: np.ndarray, tight: np.ndarray, lethal: np.ndarray, co
 def lead_ins_and_entries(vertices: np.ndarray, tight: np.ndarray, lethal: np.ndarray, cost: np.ndarray,
                          lut: np.ndarray, lead_m: float, resolution_m: float, axis_cells: int = 6,
                          prefer_turns: tuple | None = None, turns_out: list | None = None, centre: bool = False,
-                         start: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+                         start: tuple[np.ndarray, np.ndarray] | None = None
+                         ) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
     """``add_lead_ins``'s vertices, and the entries: per tight run, (point, axis) in cell coordinates, the point
     ``lead_m`` out before the opening on its axis (the lead-in point where one was added) and the axis pointing
     into the opening. The controller stops there and turns onto the axis before it drives in
