@@ -183,11 +183,11 @@ def _lead(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, lead_cell
         return None                                     # already straight for long enough
     e = vertices[end]
     lengths = np.arange(LEAD_RANGE[0] * lead_cells, LEAD_RANGE[1] * lead_cells + 1e-9, 1.0)
-    no_turn_room = all(_cost_at(cost, e + axis * length) > 0 for length in lengths)
-    if step < 0 and prefer is not None and no_turn_room and \
-            _lined_up(vertices, end, axis, start, lethal, cost, lut, max_mult):
+    turn_leads = step < 0 and prefer is not None          # lead-ins only; None: no turn leads (turn_leads off)
+    no_turn_room = turn_leads and all(_cost_at(cost, e + axis * length) > 0 for length in lengths)
+    if no_turn_room and _lined_up(vertices, end, axis, start, lethal, cost, lut, max_mult):
         return 1, end, np.zeros((0, 2))                 # on the axis, heading in: straight on, no turn lead
-    if step < 0 and prefer is not None:          # None: no turn leads (PlannerConfig.turn_leads)
+    if turn_leads:
         kept = _kept_turn(vertices, end, axis, lead_cells, lethal, cost, lut, max_mult, prefer)
         if kept is not None:
             return kept
@@ -200,7 +200,7 @@ def _lead(vertices: np.ndarray, end: int, step: int, axis: np.ndarray, lead_cell
             rank = (p_cost, -_clearance(near_lethal, p, CLEARANCE_CAP_CELLS), abs(length - lead_cells))
             if best is None or rank < best[0]:
                 best = (rank, lo, hi, p)
-    if step < 0 and prefer is not None and (best is None or best[0][0] > 0) and no_turn_room:
+    if no_turn_room and (best is None or best[0][0] > 0):
         # no point in the usual range where the robot may turn in place (whether or not the robot is nearer the
         # door than that range): a door beside a wall that runs on along its axis (a jamb flush with a room's
         # side wall). A turn point beside the axis, merging onto it at a shallow angle ...
